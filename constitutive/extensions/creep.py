@@ -46,11 +46,22 @@ stress relaxes at constant axial stress). Detached points
 ``w(p) = 1 - exp(-(p - p_floor) / (10 p_floor))`` (1 above about 50 ``p_floor``).
 
 Integration over a step ``dt`` (``A``, ``w`` from the start of the step, ``m`` from its stress
-turned with the spin to mid-step, so the creep strain co-rotates with the material): the creep
-advance is the exact hold solution ``zeta* = A log10(10^(zeta/A) + w dt / t_ref)``, so a hold
-follows the log-time law at any step size, and ``D_c = (zeta* - zeta) / dt m``; then
-``zeta = max(0, zeta* - m : D_s dt)``. The void ratio follows the total deformation
-(``1 + e = (1 + e0) exp(tr D dt)``, the contract): creep compaction densifies.
+turned with the spin to mid-step, so the creep strain co-rotates with the material): with the
+skeleton's strain rate along ``m``, ``s = m : D_s``, taken constant over the step, the aging
+strain obeys ``zeta_rate = g(zeta) - s`` with ``g = k 10^(-zeta/A)``, ``k = w A/(ln10 t_ref)``,
+which is linear in ``u = 10^(zeta/A)``: ``u_rate = (ln10/A)(k - s u)``. Its exact solution
+(with ``zeta`` held at 0 once it gets there, where the creep rate stays ``k``) gives the creep
+strain of the step, ``Delta eps_c = zeta(dt) - zeta + s dt``. Since ``s = m : D - Delta
+eps_c / dt`` itself depends on the creep strain, the step solves this scalar equation per
+point (monotone, bracketed by ``[0, k dt]``, Illinois iterations). In a stress hold
+(``s = 0``) it is the exact log-time law at any step size, ``zeta* = A log10(10^(zeta/A) +
+w dt / t_ref)``; under steady loading along ``m`` (``zeta`` pinned at 0) it is exact too, so
+the response no longer depends on the driver's step where steps are long against ``t_ref``
+(an explicit split with the hold advance under-counted the creep during loading: 1 % of a
+simple-shear void-ratio range at ``t_ref = 0.7 s`` and 1e-3 strain steps). Then
+``D_s = D - Delta eps_c / dt m`` and ``zeta = max(0, zeta + Delta eps_c - m : D_s dt)``. The
+void ratio follows the total deformation (``1 + e = (1 + e0) exp(tr D dt)``, the contract):
+creep compaction densifies.
 
 ``C_alpha = 0`` switches creep off: ``D_s = D`` and the base update runs unchanged (bit for
 bit).
@@ -169,6 +180,26 @@ class Creep(ExtendedModel):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _aging_advance(z0, k, a, s, dt):
+    """Creep strain over ``dt`` of ``zeta_rate = k exp(-a zeta) - s`` (``s`` constant),
+    ``zeta >= 0`` (module docstring)."""
+    x0 = a * z0
+    g0 = k * math.exp(-x0)
+    y = -a * s * dt
+    if y > 50.0:  # fast unloading along m: u grows exponentially
+        x = x0 + y + math.log(1.0 - g0 / s)
+    else:
+        q = math.expm1(y) / y if abs(y) > 1e-12 else 1.0 + 0.5 * y
+        x = x0 + math.log1p((g0 - s) * a * dt * q)
+    if x >= 0.0:
+        return x / a - z0 + s * dt
+    # zeta reaches 0 at t1 (only when s > k) and stays there, creeping at k
+    t1 = (x0 + math.log1p(-g0 / s) - math.log1p(-k / s)) / (a * s)
+    t1 = min(max(t1, 0.0), dt)
+    return -z0 + s * t1 + k * (dt - t1)
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _creep_split(S, E, Z, Dm, m, C_alpha, t_ref, p_floor, dt, Ds, step):
     """Skeleton rate ``Ds = D - D_c`` and creep strain ``step`` of the step (module doc)."""
     for i in range(S.shape[0]):
@@ -177,18 +208,45 @@ def _creep_split(S, E, Z, Dm, m, C_alpha, t_ref, p_floor, dt, Ds, step):
         A = C_alpha / (1.0 + E[i])
         dc = 0.0
         if w > 0.0 and dt > 0.0:
-            x = Z[i] * LN10 / A
-            y = math.log(w * dt / t_ref)
-            # log(exp(x) + exp(y)) without overflow: the exact hold advance of zeta
-            x1 = max(x, y) + math.log1p(math.exp(-abs(x - y)))
-            dc = max(A / LN10 * (x1 - x), 0.0)
+            k = w * A / (LN10 * t_ref)
+            a = LN10 / A
+            c = (m[i, 0] * Dm[i, 0, 0] + m[i, 1] * Dm[i, 1, 1] + m[i, 2] * Dm[i, 2, 2]
+                 + SQ2 * (m[i, 3] * Dm[i, 0, 1] + m[i, 4] * Dm[i, 1, 2]
+                          + m[i, 5] * Dm[i, 0, 2]))
+            # root of f(dc) = dc - G(c - dc/dt) on [0, k dt]; f is increasing
+            lo, hi = 0.0, k * dt
+            flo = lo - _aging_advance(Z[i], k, a, c - lo / dt, dt)
+            fhi = hi - _aging_advance(Z[i], k, a, c - hi / dt, dt)
+            tol = 1e-13 * hi
+            if flo >= 0.0:
+                dc = lo
+            elif fhi <= 0.0:
+                dc = hi
+            else:
+                side = 0
+                dc = lo
+                for _it in range(100):
+                    dc = (lo * fhi - hi * flo) / (fhi - flo)
+                    f = dc - _aging_advance(Z[i], k, a, c - dc / dt, dt)
+                    if abs(f) <= tol or hi - lo <= tol:
+                        break
+                    if f < 0.0:
+                        lo, flo = dc, f
+                        if side == -1:
+                            fhi *= 0.5
+                        side = -1
+                    else:
+                        hi, fhi = dc, f
+                        if side == 1:
+                            flo *= 0.5
+                        side = 1
         step[i] = dc
         r = dc / dt if dt > 0.0 else 0.0
-        for a in range(3):
+        for a_ in range(3):
             for b in range(3):
-                k = _MANDEL[a, b]
-                c = m[i, k] if a == b else m[i, k] * _RS2
-                Ds[i, a, b] = Dm[i, a, b] - r * c
+                kk = _MANDEL[a_, b]
+                cc = m[i, kk] if a_ == b else m[i, kk] * _RS2
+                Ds[i, a_, b] = Dm[i, a_, b] - r * cc
 
 
 @numba.njit(cache=True, error_model="numpy")
