@@ -38,6 +38,23 @@ and substeps of at most ``R / (1 + beta_r)`` strain; detachment as in the base k
 
 Initial state: ``h = R sigma / |sigma|`` (fully mobilised along the initial stress, as after
 the proportional consolidation that produced it), ``0`` at a detached point.
+
+Second law, ``law = 1``: a *degradation curve* with a Masing-type reversal rule (the way
+small-strain stiffness is described in soil dynamics: the tangent stiffness falls from its
+small-strain value with the strain since the last reversal, Hardin & Drnevich 1972; Masing
+1926). The base's (corotational) stress increment of each step is multiplied by::
+
+    f = 1 + (m_R - 1) / (1 + |Delta| / R)^2
+
+where ``Delta`` (state ``strain_since_reversal``, a strain-like tensor turning with the
+material) is the strain accumulated since the last reversal, taken at mid-step, and a reversal
+is a strain increment pointing back against it (``D : Delta < 0``), which restarts ``Delta``
+from zero. So right after a reversal the response is ``m_R`` times the base's (its inelastic
+part included, unlike the intergranular strain, where a reversal is elastic), the excess
+stiffness falls to a quarter at ``|Delta| = R`` and to a few per cent beyond ``5 R``. Only
+``m_R`` and ``R`` act; ``m_R = 1`` is the base's own update bit for bit. Initial state:
+``Delta`` = one unit of strain along the initial stress direction (the consolidation that
+produced the stress, long past: ``f - 1 < (m_R - 1) R^2``).
 """
 
 from __future__ import annotations
@@ -46,7 +63,7 @@ import dataclasses
 
 import numpy as np
 
-from ..base import State, check_bounds
+from ..base import ParameterError, State, check_bounds
 from ..hypoplastic import Hypoplastic
 from .common import ExtendedModel, check_shapes, param
 from .kernels import igs_update
@@ -66,9 +83,15 @@ class SmallStrainParameters:
     chi: float = param(0.0, 20.0, default=6.0,
                        doc="exponent of the interpolation in rho = |h|/R", fit_lo=1.0,
                        fit_hi=12.0)
+    law: float = param(0.0, 1.0, lo_open=False, hi_open=False, default=0.0, fit=False,
+                       doc="0: intergranular strain (Niemunis & Herle); 1: degradation curve "
+                           "with the strain since the last reversal (module docstring)")
 
     def __post_init__(self):
         check_bounds(self, "extension small_strain_stiffness")
+        if self.law not in (0.0, 1.0):
+            raise ParameterError("law", self.law, "0 (intergranular strain) or 1 (degradation "
+                                 "curve)", "extension small_strain_stiffness")
 
 
 class SmallStrainStiffness(ExtendedModel):
@@ -77,8 +100,7 @@ class SmallStrainStiffness(ExtendedModel):
     mechanism = "small_strain_stiffness"
     Parameters = SmallStrainParameters
     applies_to = ("oedometer", "simple_shear", "isotropic", "triaxial")
-    description = ("small-strain stiffness (stiff response after load reversals: "
-                   "intergranular strain)")
+    description = "small-strain stiffness (stiff response after load reversals)"
     requires = Hypoplastic
 
     def __init__(self, base, params=None, **values):
@@ -89,20 +111,52 @@ class SmallStrainStiffness(ExtendedModel):
         self.m_T = m_T
         self._igs = np.array([p.m_R, m_T, p.R, p.beta_r, p.chi, s], dtype=float)
         self._off = p.m_R == 1.0
+        self.law = int(p.law)
 
     def own_state_variables(self):
+        if self.mechanism_params.law == 1.0:  # called by the wrapper's __init__
+            return {"strain_since_reversal": (3, 3)}
         return {"intergranular_strain": (3, 3)}
 
     def _own_initial_state(self, state: State):
         s = state.stress
         ns = np.sqrt(np.einsum("nij,nij->n", s, s))
-        h = self.mechanism_params.R * s / np.maximum(ns, 1e-300)[:, None, None]
+        unit = s / np.maximum(ns, 1e-300)[:, None, None]
         det = getattr(state, "detached", np.zeros(state.n, dtype=bool))
+        if self.law == 1:
+            unit[ns == 0] = 0.0
+            return {"strain_since_reversal": unit}
+        h = self.mechanism_params.R * unit
         h[det | (ns == 0)] = 0.0
         return {"intergranular_strain": h}
 
+    def degradation(self, size: np.ndarray) -> np.ndarray:
+        """Multiplier ``f`` of law 1 at ``|Delta| = size`` (module docstring)."""
+        p = self.mechanism_params
+        return 1.0 + (p.m_R - 1.0) / (1.0 + np.asarray(size) / p.R) ** 2
+
+    def _update_degradation(self, state: State, D, W, dt: float) -> None:
+        dt = float(dt)
+        delta = state.strain_since_reversal
+        back = np.einsum("nij,nij->n", D, delta) < 0.0
+        delta[back] = 0.0
+        spin_d = (W @ delta - delta @ W) * dt
+        if self._off:
+            self._base_update(state, D, W, dt)
+        else:
+            mid = delta + 0.5 * (D * dt + spin_d)
+            f = self.degradation(np.sqrt(np.einsum("nij,nij->n", mid, mid)))
+            s0 = state.stress.copy()
+            spin = (W @ s0 - s0 @ W) * dt
+            self._base_update(state, D, W, dt)
+            state.stress[...] = s0 + spin + f[:, None, None] * (state.stress - s0 - spin)
+        delta += D * dt + spin_d
+
     def update(self, state: State, D, W, dt: float) -> None:
         D, W = check_shapes(state, D, W)
+        if self.law == 1:
+            self._update_degradation(state, D, W, dt)
+            return
         base = self.base
         bp = base.params
         if self._off:

@@ -235,6 +235,28 @@ def test_creep_relaxes_the_stress_in_a_strain_hold(base):
     assert rel(sb[-1], sb[0]) < 1e-9
 
 
+@pytest.mark.parametrize("z0, s", [(0.0, 0.0), (0.02, 0.0), (0.0, 2e-3), (0.01, 5e-3),
+                                    (0.01, -2e-3), (0.003, 1e-3), (0.0, -1e-2),
+                                    (0.005, 1e-2), (0.0, 2e-2)])
+def test_creep_step_is_the_exact_solution_at_a_constant_skeleton_rate(z0, s):
+    # zeta_rate = k 10^(-zeta/A) - s with zeta >= 0 (held at 0 once reached, creeping at k):
+    # the step's creep strain equals a fine explicit integration (1e-4 relative), for holds
+    # (s = 0), loading along m that pins zeta at 0 (s > k) or not (s < k), and unloading
+    from constitutive.extensions.creep import LN10, _aging_advance
+
+    A, t_ref, dt = 0.01, 0.7, 30.0
+    k, a = A / (LN10 * t_ref), LN10 / A
+    dc = _aging_advance(z0, k, a, s, dt)
+    n = 200_000
+    h = dt / n
+    z, total = z0, 0.0
+    for _ in range(n):  # midpoint rule on the rate
+        g = k * math.exp(-a * max(z + 0.5 * h * (k * math.exp(-a * z) - s), 0.0))
+        total += g * h
+        z = max(z + h * (g - s), 0.0)
+    assert dc == pytest.approx(total, rel=1e-4, abs=1e-12)
+
+
 def test_creep_restarts_after_a_load_increment(base):
     # loading rejuvenates (aging strain back towards 0): a second hold after a load doubling
     # creeps again at the young rate
@@ -319,6 +341,39 @@ def test_intergranular_strain_stays_in_its_ball(base):
     h = simulate(m, P.simple_shear(10e3, 0.05, e0=1.0, rows_per_stage=10))
     hn = np.linalg.norm(h.state.intergranular_strain[0])
     assert hn <= 1e-4 * (1 + 1e-12) and hn > 0.99e-4  # saturated after monotonic shear
+
+
+def test_degradation_curve_multiplies_the_whole_response_after_a_reversal(base):
+    # law 1: right after a reversal the tangent is m_R times the base's (rows of 0.6 kPa
+    # unloading / 1.3e-3 reloading strain, far below R = 5e-3: f ~ m_R, 3 %); with
+    # R = 2e-5 the multiplier has faded within the first reloading row (3 %); after long
+    # monotonic reloading the tangent is the base's (R = 1e-4: 5 %); m_R = 1 is the base bit
+    # for bit
+    prog = P.oedometer((50e3, 25e3, 100e3), e0=1.0, rows_per_stage=40)
+    hb = simulate(base, prog)
+    ub, rb, fb = _tangents(hb)
+    hs = simulate(extend(base, "small_strain_stiffness", law=1.0, m_R=5.0, R=5e-3), prog)
+    us, rs, _ = _tangents(hs)
+    assert us == pytest.approx(5.0 * ub, rel=0.03)
+    assert rs == pytest.approx(5.0 * rb, rel=0.03)
+    hf = simulate(extend(base, "small_strain_stiffness", law=1.0, m_R=5.0, R=2e-5), prog)
+    uf, rf, ff = _tangents(hf)
+    assert rf == pytest.approx(rb, rel=0.03) and ub < uf < 1.5 * ub
+    hm = simulate(extend(base, "small_strain_stiffness", law=1.0, m_R=5.0, R=1e-4), prog)
+    assert _tangents(hm)[2] == pytest.approx(fb, rel=0.05)
+    h1 = simulate(extend(base, "small_strain_stiffness", law=1.0, m_R=1.0, R=1e-3), prog)
+    assert np.array_equal(h1.stress, hb.stress)
+    # the strain since the reversal restarts at each reversal: at the end of the reloading it
+    # is the (logarithmic) reloading strain, not the total
+    reload = np.flatnonzero(hm.stage == 2)
+    log_f = np.log(hm.F[:, 0, 0])
+    size = np.linalg.norm(hm.state.strain_since_reversal[0])
+    assert size == pytest.approx(log_f[reload[0] - 1] - log_f[reload[-1]], rel=1e-6)
+
+
+def test_degradation_curve_law_is_zero_or_one(base):
+    with pytest.raises(ParameterError, match="law"):
+        extend(base, "small_strain_stiffness", law=0.5, m_R=3.0)
 
 
 # -- rate dependence ----------------------------------------------------------------------------
