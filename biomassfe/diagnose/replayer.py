@@ -48,8 +48,13 @@ class ElementReplayer:
     range of the exact replay for the base model and every mechanism of
     ``constitutive.extensions`` (a tenth of a typical 1 % noise). The stress step is not
     coarsened because the creep extension's response to stress-controlled loading depends on
-    the driver's step (2.7 % of the range at 15 % stress steps). A fast replay that fails is
-    repeated exactly. Statistics and the reported RMSE always use the exact replay.
+    the driver's step (2.7 % of the range at 15 % stress steps). Nor is the strain step
+    coarsened in the rows where a coarse step would last longer than
+    :data:`TIME_SCALE_SHARE` of the model's shortest time scale (``model.time_scale_s``, the
+    creep's ``t_ref``): those rows keep the lab's steps (coarse steps had put a simple-shear
+    replay with creep 2 % (``t_ref = 0.7 s``) and 0.8 % (``10 s``) of the range, RMS, off the
+    exact one; 0.05 % at ``10 s`` with the guard). A fast replay that fails is repeated
+    exactly. Statistics and the reported RMSE always use the exact replay.
     """
 
     name = "element"
@@ -126,6 +131,8 @@ def clean_start(rec: Recording, rows: int = 5) -> Recording:
 #: driver step limits of the fast replay used while fitting (nominal strain, relative stress)
 FAST_STRAIN_STEP = 5e-3
 FAST_STRESS_STEP = 0.05
+#: a coarse step may last at most this share of the model's time scale
+TIME_SCALE_SHARE = 0.25
 
 
 def _substeps(kinds, table, start, p_min, strain_step, stress_step, max_substeps=1000):
@@ -149,8 +156,18 @@ def _fast_replay(element, model, rec: Recording) -> Recording:
     s0 = prog.initial_local_stress()
     flat = s0.reshape(9)[[0, 4, 8, 1, 5, 2]]
     start = np.where(np.array(kinds) == "stress", flat, 0.0)
-    subs = _substeps(kinds, np.asarray(stage.table), start, element.P0_DEFAULT,
-                     FAST_STRAIN_STEP, FAST_STRESS_STEP)
+    table = np.asarray(stage.table)
+    subs = np.array(_substeps(kinds, table, start, element.P0_DEFAULT, FAST_STRAIN_STEP,
+                              FAST_STRESS_STEP))
+    tau = getattr(model, "time_scale_s", None)
+    t = rec.columns.get("time_s")
+    if tau is not None and t is not None and len(t) == len(subs) + 1:
+        # rows whose coarse steps would outlast the model's time scale keep the lab's steps
+        slow = np.diff(np.asarray(t, dtype=float)) / subs > TIME_SCALE_SHARE * tau
+        if slow.any():
+            exact = np.array(element.auto_substeps(kinds, table, start, element.P0_DEFAULT))
+            subs = np.where(slow, np.maximum(subs, exact), subs)
+    subs = tuple(int(x) for x in subs)
     prog = dataclasses.replace(prog, stages=(dataclasses.replace(stage, substeps=subs),))
     st = model.initial_state(1, s0, prog.e0)
     hist = element.simulate(model, prog, st)

@@ -127,6 +127,13 @@ class Creep(ExtendedModel):
         self.omega = float(self.mechanism_params.omega)
         self.p_floor = float(getattr(base.params, "p_floor", 1.0))
 
+    @property
+    def time_scale_s(self) -> float | None:
+        """The shortest time over which the response changes: ``t_ref`` (the creep rate of a
+        young sample decays over it); None when creep is off. Drivers that coarsen their
+        steps keep them shorter than this."""
+        return self.t_ref if self.C_alpha > 0.0 else None
+
     def own_state_variables(self):
         return {"aging_strain": ()}
 

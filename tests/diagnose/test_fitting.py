@@ -80,6 +80,28 @@ def test_fast_replay_is_close_to_exact(shear):
         assert np.max(np.abs(fast.columns[c] - exact.columns[c])) < 1e-3 * np.ptp(shear.columns[c])
 
 
+@pytest.mark.parametrize("t_ref", [0.7, 10.0])
+def test_fast_replay_keeps_fine_steps_where_creep_is_fast(shear, t_ref, monkeypatch):
+    # rows whose coarse steps would outlast a quarter of t_ref keep the lab's steps: RMS
+    # within 5e-4 of the range of the exact replay; without that guard 0.5-0.8 % off
+    from biomassfe.diagnose import replayer
+    from constitutive.extensions import extend
+
+    m = extend(constitutive.model_class("hypoplastic")(START), "creep", C_alpha=0.02,
+               t_ref=t_ref)
+    rp = ElementReplayer()
+    exact = rp.replay(m, shear)
+
+    def rms_off():
+        fast = rp.replay(m, shear, fast=True)
+        return max(float(np.sqrt(np.mean((fast.columns[c] - exact.columns[c]) ** 2)))
+                   / float(np.ptp(shear.columns[c])) for c in default_columns(shear))
+
+    assert rms_off() < 5e-4
+    monkeypatch.setattr(replayer, "TIME_SCALE_SHARE", 1e9)
+    assert rms_off() > 3e-3
+
+
 def test_clean_start_removes_first_row_noise():
     rec = run_program(constitutive.model_class("hypoplastic")(START),
                       programs.oedometer((20e3,), e0=1.2, stress_rate_Pa_per_s=20.0,
