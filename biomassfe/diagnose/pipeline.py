@@ -13,7 +13,9 @@ Decision rule (each threshold a field of :class:`Settings`):
    difference-based noise estimate (:mod:`.stats`). No structured block -> ``none``.
 3. *Screen*: every applicable mechanism's parameters are fitted with the base fixed at its
    calibrated values but free to compensate to first order (the residual is projected off the
-   span of the base Jacobian), and ranked by delta BIC on the fitting rows. A mechanism with
+   span of the base Jacobian), from a grid of start points, and ranked by delta BIC on the
+   fitting rows; the ``screen_refine`` best (and those a signature points to) are refined by
+   least squares from their best grid point first. A mechanism with
    several forms (:data:`~biomassfe.diagnose.candidates.FORMS`: creep along proportional
    straining or along the stress) is a candidate per form.
 4. *Refit*: the competitive candidates (screening delta BIC within a factor 2 of the best,
@@ -86,6 +88,7 @@ class Settings:
     base_multistart: int = 6
     base_keep: int = 2
     screen_budget: int = 6
+    screen_refine: int = 3
     refit_top: int = 3
     refit_budget: int = 44
     heldout_budget: int = 12
@@ -319,9 +322,9 @@ def diagnose(recordings: Sequence, model: str = "hypoplastic",
     cands: list[Candidate] = []
     accepted = None
     if structured and names_m:
-        cands = _screen(names_m, model, start, base_values, bps, fac0, ev, cfg)
-        say("screened: " + ", ".join(f"{c.name} {c.screen_delta_bic:+.0f}" for c in cands))
         hinted = [g["hint"] for g in sigs if g.get("hint")]
+        cands = _screen(names_m, model, start, base_values, bps, fac0, ev, cfg, hinted)
+        say("screened: " + ", ".join(f"{c.name} {c.screen_delta_bic:+.0f}" for c in cands))
         accepted = _refit_and_decide(cands, model, start, base_values, bps, base_full,
                                      base_fit, ev, cfg, say, start_vals, t_all, timing,
                                      hinted, mismatch, sigmas)
@@ -357,7 +360,7 @@ def _build(factory, values):
 
 
 def _screen(names_m, model, start, base_values, bps, fac0, ev: Evaluator,
-            cfg: Settings) -> list[Candidate]:
+            cfg: Settings, hinted: Sequence[str] = ()) -> list[Candidate]:
     """Screen every mechanism with the base parameters compensating to first order.
 
     With the base fixed, a mechanism that the calibration has already half absorbed (creep
@@ -365,7 +368,8 @@ def _screen(names_m, model, start, base_values, bps, fac0, ev: Evaluator,
     point is computed once, and each mechanism's residual ``r(s)`` is scored after removing
     what a base-parameter change could absorb, ``P r(s)`` with ``P = I - J J^+``: a linearised
     joint fit at the cost of a mechanism-only fit. The mechanism parameters start from a grid
-    (:func:`~biomassfe.diagnose.candidates.screening_grid`), the best grid point is refined by
+    (:func:`~biomassfe.diagnose.candidates.screening_grid`); the best grid points of the
+    ``screen_refine`` best candidates (and of those a signature points to) are refined by
     least squares on the projected residual.
     """
     J, r0 = jacobian(fac0, ev, bps, base_values)
@@ -384,16 +388,8 @@ def _screen(names_m, model, start, base_values, bps, fac0, ev: Evaluator,
     base_rows = _rows_of(unscale_vector(ev, project(r0)))
     out = []
     jobs = [(name, label, form) for name in names_m for label, form in cand.forms(name)]
-    for k, (name, label, form) in enumerate(jobs):
-        mps, off, dflt = cand.parameters(name)
-        c = Candidate(name=name, description=cand.description(name), params=mps,
-                      switch_off=off, defaults=dflt, form=dict(form), form_label=label)
-        fac = ModelFactory(model, start, mechanism=name, mechanism_names=[p.name for p in mps],
-                           mechanism_fixed=c.fixed)
-        grid = cand.screening_grid(mps, defaults=dflt)
-        res = fit(fac, ev, mps, grid[0], fixed=base_values, multistart=len(grid),
-                  extra_starts=grid[1:], keep=1, budget=len(grid) + cfg.screen_budget,
-                  seed=cfg.seed + 101 + k, project=project)
+
+    def score(c, res):
         vec = scaled_vector(ev, res.blocks)
         # the linearised joint optimum (unclipped: it ranks candidates); the clipped base
         # shift is one start of the joint refit
@@ -402,10 +398,34 @@ def _screen(names_m, model, start, base_values, bps, fac0, ev: Evaluator,
         c.screen_values = res.values
         c.screen_base = {p.name: p.to_v(u_b[j] + du[j]) for j, p in enumerate(bps)}
         c.screen_rmse = rmse_of(pblocks)
-        c.screen_delta_bic, _ = stats.delta_bic(base_rows, _rows_of(pblocks), len(mps))
+        c.screen_delta_bic, _ = stats.delta_bic(base_rows, _rows_of(pblocks), len(c.params))
         c.evaluations += res.n_evaluations
         c.seconds_per_evaluation = res.seconds / max(res.n_evaluations, 1)
+
+    factories = []
+    for k, (name, label, form) in enumerate(jobs):
+        mps, off, dflt = cand.parameters(name, label)
+        c = Candidate(name=name, description=cand.description(name), params=mps,
+                      switch_off=off, defaults=dflt, form=dict(form), form_label=label)
+        fac = ModelFactory(model, start, mechanism=name, mechanism_names=[p.name for p in mps],
+                           mechanism_fixed=c.fixed)
+        grid = cand.screening_grid(mps, defaults=dflt)
+        res = fit(fac, ev, mps, grid[0], fixed=base_values, multistart=len(grid),
+                  extra_starts=grid[1:], keep=1, budget=len(grid), seed=cfg.seed + 101 + k,
+                  project=project)
+        score(c, res)
         out.append(c)
+        factories.append(fac)
+    # least-squares refinement of the best grid points: the candidates in contention only
+    # (the others are neither refitted nor able to overtake them by a local step)
+    ranked = sorted(range(len(out)), key=lambda i: out[i].screen_delta_bic)
+    chosen = set(ranked[: cfg.screen_refine]) | {i for i, c in enumerate(out)
+                                                 if c.name in hinted}
+    for i in sorted(chosen):
+        c = out[i]
+        res = fit(factories[i], ev, c.params, c.screen_values, fixed=base_values,
+                  budget=cfg.screen_budget, seed=cfg.seed + 201 + i, project=project)
+        score(c, res)
     # a mechanism's forms stay separate candidates: the screen holds the base fixed, and a
     # wrong form can compensate the base's misfit there; the joint refit tells them apart
     out.sort(key=lambda c: c.screen_delta_bic)
