@@ -21,7 +21,9 @@ MAX_FREE = 2
 #: mechanisms that free a named set instead: the sharpness ``chi`` of the intergranular-strain
 #: transition decides how quickly the stiffness after a reversal decays (gradually in a soft
 #: granulate, late and suddenly in Niemunis & Herle's sands)
-FREE_OF = {"small_strain_stiffness": ("m_R", "R", "chi")}
+FREE_OF = {"small_strain_stiffness": ("m_R", "R", "chi"),
+           # the degradation-curve law has no chi: its shape is fixed
+           ("small_strain_stiffness", "as a degradation curve"): ("m_R", "R")}
 #: lower bound given to a log-scaled parameter whose declared range starts at 0 (its
 #: switch-off): this fraction of the upper bound
 LOG_FLOOR = 1e-4
@@ -29,9 +31,14 @@ LOG_FLOOR = 1e-4
 #: discrete shapes of a mechanism, each screened and refitted as a candidate of its own:
 #: (label, values of parameters that are not fitted). The creep direction decides whether an
 #: oedometric hold relaxes the radial stress, which a recording of it shows directly; as a
-#: free third parameter it made the fits too slow for the time budget.
+#: free third parameter it made the fits too slow for the time budget. The stiffness after a
+#: reversal is either the intergranular strain's (elastic right after the reversal, back to
+#: the base after a strain of a few R) or a degradation curve (the whole response, inelastic
+#: part included, m_R times stiffer at the reversal, falling with the strain since it).
 FORMS = {"creep": (("along proportional straining", {"omega": 0.0}),
-                   ("along the stress", {"omega": 1.0}))}
+                   ("along the stress", {"omega": 1.0})),
+         "small_strain_stiffness": (("as intergranular strain", {"law": 0.0}),
+                                    ("as a degradation curve", {"law": 1.0}))}
 
 
 def forms(name: str) -> tuple[tuple[str, dict[str, float]], ...]:
@@ -69,17 +76,20 @@ def applicable(tests: Sequence[str], names: Sequence[str] | None = None) -> list
     return out
 
 
-def parameters(name: str) -> tuple[list[Param], dict[str, float], dict[str, float]]:
-    """Free parameters of mechanism ``name``, its switch-off values and its defaults.
+def parameters(name: str, form: str = "") -> tuple[list[Param], dict[str, float],
+                                                   dict[str, float]]:
+    """Free parameters of mechanism ``name`` (in its form labelled ``form``), its switch-off
+    values and its defaults.
 
     The search range is the declared ``fit_lo``/``fit_hi`` where given (else the bounds);
     parameters declared ``fit=False`` (measured properties) are not freed and keep their
     defaults, and so do the fittable ones beyond the first :data:`MAX_FREE` (or those not
-    named in :data:`FREE_OF`).
+    named in :data:`FREE_OF`, under ``(name, form)`` first, then ``name``).
     """
     from constitutive.extensions import mechanism_parameters
 
     spec = mechanism_parameters(name)
+    named = FREE_OF.get((name, form), FREE_OF.get(name))
     out, off, default = [], {}, {}
     for field, d in spec.items():
         if d.get("default") is not None:
@@ -87,7 +97,7 @@ def parameters(name: str) -> tuple[list[Param], dict[str, float], dict[str, floa
         sw = d.get("switch_off")
         if sw is not None:
             off[field] = float(sw)
-        chosen = field in FREE_OF[name] if name in FREE_OF else len(out) < MAX_FREE
+        chosen = field in named if named is not None else len(out) < MAX_FREE
         if not d.get("fit", True) or not chosen:
             continue
         lo = d.get("fit_lo", d.get("lo"))

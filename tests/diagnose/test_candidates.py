@@ -37,8 +37,13 @@ def test_free_parameters_lie_in_the_declared_bounds(name):
 
 def test_transition_sharpness_is_fitted_and_creep_has_two_directions():
     # chi shapes the stiffness decay after a reversal; the creep direction (radial stress in
-    # an oedometric hold) is screened as two forms, the better one kept
+    # an oedometric hold) is screened as two forms, the better one kept; so are the two laws
+    # of the stiffness after a reversal, the degradation curve without chi
     assert [p.name for p in parameters("small_strain_stiffness")[0]] == ["m_R", "R", "chi"]
+    (igs, f0), (curve, f1) = forms("small_strain_stiffness")
+    assert (f0, f1) == ({"law": 0.0}, {"law": 1.0})
+    assert [p.name for p in parameters("small_strain_stiffness", igs)[0]] == ["m_R", "R", "chi"]
+    assert [p.name for p in parameters("small_strain_stiffness", curve)[0]] == ["m_R", "R"]
     assert [p.name for p in parameters("creep")[0]] == ["C_alpha", "t_ref"]
     assert [f["omega"] for _, f in forms("creep")] == [0.0, 1.0]
     assert forms("cohesion") == (("", {}),)
