@@ -14,10 +14,11 @@ Decision rule (each threshold a field of :class:`Settings`):
 3. *Screen*: every applicable mechanism's parameters are fitted with the base fixed at its
    calibrated values but free to compensate to first order (the residual is projected off the
    span of the base Jacobian), from a grid of start points, and ranked by delta BIC on the
-   fitting rows; the ``screen_refine`` best (and those a signature points to) are refined by
-   least squares from their best grid point first. A mechanism with
-   several forms (:data:`~biomassfe.diagnose.candidates.FORMS`: creep along proportional
-   straining or along the stress) is a candidate per form.
+   fitting rows; the mechanisms of the ``screen_refine`` best (all their forms) and those a
+   signature points to are refined by least squares from their best grid point first. A
+   mechanism with several forms (:data:`~biomassfe.diagnose.candidates.FORMS`: creep along
+   proportional straining or along the stress, intergranular strain or a degradation curve)
+   is a candidate per form.
 4. *Refit*: the competitive candidates (screening delta BIC within a factor 2 of the best,
    at most ``refit_top``), and a mechanism a signature of the mismatch points to
    (:mod:`.signatures`), are refitted jointly with the base parameters, from the calibrated
@@ -92,7 +93,7 @@ class Settings:
     refit_top: int = 3
     refit_budget: int = 44
     heldout_budget: int = 12
-    time_budget_s: float = 52.0
+    time_budget_s: float = 49.0
     delta_bic_max: float = -10.0
     heldout_gain_min: float = 0.25
     local_gain_min: float = 0.25
@@ -369,8 +370,8 @@ def _screen(names_m, model, start, base_values, bps, fac0, ev: Evaluator,
     what a base-parameter change could absorb, ``P r(s)`` with ``P = I - J J^+``: a linearised
     joint fit at the cost of a mechanism-only fit. The mechanism parameters start from a grid
     (:func:`~biomassfe.diagnose.candidates.screening_grid`); the best grid points of the
-    ``screen_refine`` best candidates (and of those a signature points to) are refined by
-    least squares on the projected residual.
+    ``screen_refine`` best candidates, of the other forms of their mechanisms and of the
+    mechanisms a signature points to are refined by least squares on the projected residual.
     """
     J, r0 = jacobian(fac0, ev, bps, base_values)
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
@@ -416,11 +417,12 @@ def _screen(names_m, model, start, base_values, bps, fac0, ev: Evaluator,
         score(c, res)
         out.append(c)
         factories.append(fac)
-    # least-squares refinement of the best grid points: the candidates in contention only
-    # (the others are neither refitted nor able to overtake them by a local step)
+    # least-squares refinement of the best grid points: the mechanisms in contention only (the
+    # others are neither refitted nor able to overtake them by a local step), every form of
+    # them (one form's grid can miss where another's hits)
     ranked = sorted(range(len(out)), key=lambda i: out[i].screen_delta_bic)
-    chosen = set(ranked[: cfg.screen_refine]) | {i for i, c in enumerate(out)
-                                                 if c.name in hinted}
+    names = {out[i].name for i in ranked[: cfg.screen_refine]} | set(hinted)
+    chosen = {i for i, c in enumerate(out) if c.name in names}
     for i in sorted(chosen):
         c = out[i]
         res = fit(factories[i], ev, c.params, c.screen_values, fixed=base_values,
