@@ -9,8 +9,10 @@ response column's range on every measured (not prescribed) column:
   ratios together x(0.93..1.07), ``alpha`` and ``beta`` x/÷ 1.3;
 * a *mechanism case* adds one mechanism of ``constitutive.extensions`` at a random strength
   drawn from :data:`STRENGTHS` (ranges where the effect is concealed, not invisible: after
-  calibration of the base model the normalised RMSE of a case is 1.0-6.6 times the 1 % noise,
-  median 1.6, so that no more than about a third of it can be removed); a *control* adds none;
+  calibration of the base model the normalised RMSE of a case is 1.3-6.6 times the 1 % noise,
+  median 2.2, so that at most about half of it can be removed; with the creep, rate and
+  particle ranges halved (a third for particles) it was 1.0-6.6, median 1.6, and a third
+  could be removed); a *control* adds none;
 * the programs are a lab's, with random levels, rates and hold times, logged at a fixed time
   interval (:func:`lab_suite`): a stress-controlled oedometer with an unload-reload loop and
   three load holds, then either two plane-strain simple-shear tests at one normal stress and
@@ -43,11 +45,11 @@ from .fitting import path_columns
 
 #: hidden-mechanism strengths: parameter -> ("log"|"lin", low, high)
 STRENGTHS: dict[str, dict[str, tuple[str, float, float]]] = {
-    "creep": {"C_alpha": ("log", 0.004, 0.02), "t_ref": ("log", 5.0, 100.0)},
+    "creep": {"C_alpha": ("log", 0.008, 0.04), "t_ref": ("log", 5.0, 100.0)},
     "cohesion": {"c_t": ("log", 600.0, 2500.0)},
     "small_strain_stiffness": {"m_R": ("lin", 4.0, 8.0), "R": ("log", 2e-4, 1e-3)},
-    "rate_dependence": {"dphi": ("lin", 5.0, 12.0), "I_0": ("log", 1e-6, 5e-6)},
-    "particle_compliance": {"compliance_per_Pa": ("log", 1.5e-7, 6e-7)},
+    "rate_dependence": {"dphi": ("lin", 8.0, 20.0), "I_0": ("log", 1e-6, 5e-6)},
+    "particle_compliance": {"compliance_per_Pa": ("log", 5e-7, 2e-6)},
 }
 MECHANISMS = tuple(STRENGTHS)
 

@@ -19,7 +19,8 @@ mechanism                  physics (parameters; switch-off)                     
                            strain in series (C_alpha = 0; t_ref)
 ``cohesion``               capillary bonding: the base on sigma - c_t I (c_t = 0)   any
 ``small_strain_stiffness`` intergranular strain, Niemunis & Herle 1997 (m_R = 1;    hypoplastic
-                           R, beta_r, chi)
+                           R, beta_r, chi), or with law = 1 a degradation curve of
+                           the whole response with the strain since a reversal
 ``rate_dependence``        phi_c(I) = phi_c + dphi I/(I_0 + I) (dphi = 0; I_0, d)   hypoplastic
 ``particle_compliance``    elastic particles in series, 1/K_p (0 = rigid; nu_p)     any
 ``wall_friction``          reserved for hopper recordings, no implementation        --
