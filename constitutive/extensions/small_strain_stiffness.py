@@ -52,7 +52,8 @@ is a strain increment pointing back against it (``D : Delta < 0``), which restar
 from zero. So right after a reversal the response is ``m_R`` times the base's (its inelastic
 part included, unlike the intergranular strain, where a reversal is elastic), the excess
 stiffness falls to a quarter at ``|Delta| = R`` and to a few per cent beyond ``5 R``. Only
-``m_R`` and ``R`` act; ``m_R = 1`` is the base's own update bit for bit. Initial state:
+``m_R`` and ``R`` act; ``m_R = 1`` is the base's own update bit for bit; a point the base
+detaches (stress at its floor) keeps the base's stress. Initial state:
 ``Delta`` = one unit of strain along the initial stress direction (the consolidation that
 produced the stress, long past: ``f - 1 < (m_R - 1) R^2``).
 """
@@ -149,7 +150,11 @@ class SmallStrainStiffness(ExtendedModel):
             s0 = state.stress.copy()
             spin = (W @ s0 - s0 @ W) * dt
             self._base_update(state, D, W, dt)
-            state.stress[...] = s0 + spin + f[:, None, None] * (state.stress - s0 - spin)
+            scaled = s0 + spin + f[:, None, None] * (state.stress - s0 - spin)
+            det = getattr(state, "detached", None)
+            if det is not None:  # a detached point keeps the base's floor stress
+                scaled[det] = state.stress[det]
+            state.stress[...] = scaled
         delta += D * dt + spin_d
 
     def update(self, state: State, D, W, dt: float) -> None:

@@ -371,6 +371,20 @@ def test_degradation_curve_multiplies_the_whole_response_after_a_reversal(base):
     assert size == pytest.approx(log_f[reload[0] - 1] - log_f[reload[-1]], rel=1e-6)
 
 
+def test_degradation_curve_keeps_the_floor_of_a_detached_point(base):
+    # a sample pulled apart detaches in the base (stress at its floor); the multiplier of a
+    # fresh reversal (m_R = 8) must not push it beyond the floor into tension
+    m = extend(base, "small_strain_stiffness", law=1.0, m_R=8.0, R=1e-3)
+    st = m.initial_state(1, -200.0 * np.eye(3)[None], np.array([1.0]))
+    D = 0.05 * np.eye(3)[None]  # extension, against the consolidation: a reversal
+    st_b = base.initial_state(1, -200.0 * np.eye(3)[None], np.array([1.0]))
+    m.update(st, D, np.zeros((1, 3, 3)), 1.0)
+    base.update(st_b, D, np.zeros((1, 3, 3)), 1.0)
+    assert st_b.detached[0]
+    np.testing.assert_array_equal(st.stress, st_b.stress)
+    assert np.trace(st.stress[0]) < 0.0
+
+
 def test_degradation_curve_law_is_zero_or_one(base):
     with pytest.raises(ParameterError, match="law"):
         extend(base, "small_strain_stiffness", law=0.5, m_R=3.0)
