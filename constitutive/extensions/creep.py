@@ -186,6 +186,13 @@ class Creep(ExtendedModel):
                                      f"step of {dt:.3g} s")
 
 
+@numba.njit(cache=True, inline="always")
+def _along(m, D, i):
+    """``m : D`` at point ``i`` (``m`` Mandel, ``D`` a symmetric 3x3 tensor)."""
+    return (m[i, 0] * D[i, 0, 0] + m[i, 1] * D[i, 1, 1] + m[i, 2] * D[i, 2, 2]
+            + SQ2 * (m[i, 3] * D[i, 0, 1] + m[i, 4] * D[i, 1, 2] + m[i, 5] * D[i, 0, 2]))
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _aging_advance(z0, k, a, s, dt):
     """Creep strain over ``dt`` of ``zeta_rate = k exp(-a zeta) - s`` (``s`` constant),
@@ -217,9 +224,7 @@ def _creep_split(S, E, Z, Dm, m, C_alpha, t_ref, p_floor, dt, Ds, step):
         if w > 0.0 and dt > 0.0:
             k = w * A / (LN10 * t_ref)
             a = LN10 / A
-            c = (m[i, 0] * Dm[i, 0, 0] + m[i, 1] * Dm[i, 1, 1] + m[i, 2] * Dm[i, 2, 2]
-                 + SQ2 * (m[i, 3] * Dm[i, 0, 1] + m[i, 4] * Dm[i, 1, 2]
-                          + m[i, 5] * Dm[i, 0, 2]))
+            c = _along(m, Dm, i)
             # root of f(dc) = dc - G(c - dc/dt) on [0, k dt]; f is increasing
             lo, hi = 0.0, k * dt
             flo = lo - _aging_advance(Z[i], k, a, c - lo / dt, dt)
@@ -263,9 +268,7 @@ def _creep_finish(E, E0, Dm, Ds, m, dt, Z, step):
     bad = -1
     for i in range(E.shape[0]):
         E[i] = (1.0 + E0[i]) * math.exp((Dm[i, 0, 0] + Dm[i, 1, 1] + Dm[i, 2, 2]) * dt) - 1.0
-        along = (m[i, 0] * Ds[i, 0, 0] + m[i, 1] * Ds[i, 1, 1] + m[i, 2] * Ds[i, 2, 2]
-                 + SQ2 * (m[i, 3] * Ds[i, 0, 1] + m[i, 4] * Ds[i, 1, 2] + m[i, 5] * Ds[i, 0, 2]))
-        Z[i] = max(Z[i] + step[i] - along * dt, 0.0)
+        Z[i] = max(Z[i] + step[i] - _along(m, Ds, i) * dt, 0.0)
         if bad < 0 and not (math.isfinite(Z[i]) and E[i] > 0.0):
             bad = i
     return bad
