@@ -287,6 +287,10 @@ def von_mises_q(stress: np.ndarray) -> np.ndarray:
 def check_finite(model: str, state: State) -> None:
     """Raise ``FloatingPointError`` naming the first point whose state is not finite."""
     for k, v in state.fields.items():
+        # the whole field first (called after every update: one point's update costs
+        # microseconds); the point only when it fails
+        if v.dtype.kind != "f" or np.isfinite(v).all():
+            continue
         bad = ~np.isfinite(v.reshape(v.shape[0], -1)).all(axis=1)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])

@@ -54,6 +54,12 @@ class Cohesion(ExtendedModel):
         self.c_t = float(self.mechanism_params.c_t)
 
     def _shift(self, stress: np.ndarray, sign: float) -> None:
+        if stress.flags.c_contiguous:
+            # the diagonal as one strided view (one operation; the shift runs twice per
+            # update, and an update of one point costs microseconds)
+            diag = stress.reshape(-1, 9)[:, ::4]
+            diag -= sign * self.c_t
+            return
         for i in range(3):
             stress[:, i, i] -= sign * self.c_t
 

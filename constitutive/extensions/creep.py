@@ -154,11 +154,7 @@ class Creep(ExtendedModel):
         m = np.empty((n, 6))
         proportional_direction(np.ascontiguousarray(L), np.ascontiguousarray(N), sig, m)
         if self.omega > 0.0:
-            ns = np.linalg.norm(sig, axis=1)
-            unit = np.divide(sig, ns[:, None], out=np.zeros_like(sig), where=ns[:, None] > 0)
-            m = (1.0 - self.omega) * m + self.omega * unit
-            nm = np.linalg.norm(m, axis=1)
-            m = np.divide(m, nm[:, None], out=unit, where=nm[:, None] > 0)
+            _turn_towards_stress(sig, m, self.omega)
         return m
 
     def update(self, state: State, D, W, dt: float) -> None:
@@ -184,6 +180,28 @@ class Creep(ExtendedModel):
         if bad >= 0:
             raise FloatingPointError(f"{self.name}: non-finite creep state at point {bad} in a "
                                      f"step of {dt:.3g} s")
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _turn_towards_stress(sig, m, omega):
+    """``m <- (1 - omega) m + omega sig/|sig|``, normalised, per point (in place); the stress
+    direction where the blend vanishes, 0 at zero stress."""
+    for i in range(m.shape[0]):
+        ns = 0.0
+        for c in range(6):
+            ns += sig[i, c] * sig[i, c]
+        ns = math.sqrt(ns)
+        nm = 0.0
+        for c in range(6):
+            u = sig[i, c] / ns if ns > 0.0 else 0.0
+            m[i, c] = (1.0 - omega) * m[i, c] + omega * u
+            nm += m[i, c] * m[i, c]
+        nm = math.sqrt(nm)
+        for c in range(6):
+            if nm > 0.0:
+                m[i, c] = m[i, c] / nm
+            else:
+                m[i, c] = sig[i, c] / ns if ns > 0.0 else 0.0
 
 
 @numba.njit(cache=True, inline="always")

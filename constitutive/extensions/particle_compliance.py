@@ -48,7 +48,9 @@ far too compliant particles for the stress) raises ``FloatingPointError``.
 from __future__ import annotations
 
 import dataclasses
+import math
 
+import numba
 import numpy as np
 
 from ..base import State, check_bounds
@@ -58,7 +60,6 @@ from .common import (
     ExtendedModel,
     check_shapes,
     from_mandel,
-    kinematic_void_ratio,
     param,
     rate_tangent,
     to_mandel,
@@ -144,10 +145,8 @@ class ParticleCompliance(ExtendedModel):
             self.last_unconverged = int(n_fail)
         else:
             self.update_generic(view, D, W, dt)
-        state.void_ratio[:] = kinematic_void_ratio(e0, D, dt)
-        bad = np.flatnonzero(~(state.void_ratio > 0.0))
-        if bad.size:
-            i = int(bad[0])
+        i = _total_void_ratio(state.void_ratio, e0, D, dt)
+        if i >= 0:
             raise FloatingPointError(
                 f"{self.name}: point {i} compressed beyond its pore space (void ratio "
                 f"{state.void_ratio[i]:.4g}) in a step of {dt:.3g} s; the particles are too "
@@ -223,3 +222,15 @@ class ParticleCompliance(ExtendedModel):
         mid = 0.5 * (s0 + sub.stress)
         spin = (Wi @ mid - mid @ Wi) * dt
         return sub, to_mandel(sub.stress - s0 - spin)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _total_void_ratio(E, E0, Dm, dt):
+    """:func:`~constitutive.extensions.common.kinematic_void_ratio` into ``E``, compiled
+    (called once per update); returns the first point without pore space left, or -1."""
+    bad = -1
+    for i in range(E.shape[0]):
+        E[i] = (1.0 + E0[i]) * math.exp((Dm[i, 0, 0] + Dm[i, 1, 1] + Dm[i, 2, 2]) * dt) - 1.0
+        if bad < 0 and not E[i] > 0.0:
+            bad = i
+    return bad

@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numba
 import numpy as np
 
 from ..base import ParameterError, State, check_bounds
@@ -95,6 +96,10 @@ class RateDependence(ExtendedModel):
                                  "extension rate_dependence")
         self.dphi = float(mp.dphi)
         self._k = mp.d * math.sqrt(bp.particle_density)  # I = k gamma_dot / sqrt(p)
+        # constants of packed_rows (compiled per point in the update: in the element lab an
+        # update of one point costs microseconds, and numpy's call overhead had doubled it)
+        self._r = ((bp.e_i0 - bp.e_d0) / (bp.e_c0 - bp.e_d0)) ** bp.alpha
+        self._kb = (bp.e_i0 / bp.e_c0) ** bp.beta
         # the wave speed is not monotonic in phi_c: bound it by the largest of a few samples
         self._wave_rows = packed_rows(base, np.linspace(bp.phi_c, top, 5))
 
@@ -118,9 +123,12 @@ class RateDependence(ExtendedModel):
         if self.dphi == 0.0:
             self._base_update(state, D, W, dt)
             return
-        phi, I = self.friction_angle(state.stress, D)
-        P = packed_rows(self.base, phi)
         bp = self.base.params
+        n = state.n
+        P = np.empty((n, self.base._prm.shape[0]))
+        I = np.empty(n)
+        _rows_at_rate(state.stress, D, self.base._prm, self._k, bp.p_floor, bp.phi_c, self.dphi,
+                      self.mechanism_params.I_0, self._r, self._kb, bp.h_s, bp.n, P, I)
         n_fail, bad = update_per_point(state.stress, state.void_ratio, D, W, float(dt), P,
                                        bp.integrator == "adaptive", bp.rtol,
                                        int(bp.max_substeps), state.detached, state.substeps)
@@ -141,3 +149,33 @@ class RateDependence(ExtendedModel):
                                float(self.base.params.particle_density), out)
             np.maximum(best, out, out=best)
         return best
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _rows_at_rate(S, Dm, prm, k, p_floor, phi_c, dphi, I_0, r, kb, h_s, n_exp, P, I):
+    """:meth:`RateDependence.friction_angle` and :func:`packed_rows` per point: ``I`` and the
+    packed hypoplastic rows ``P`` at ``phi_c(I)``."""
+    c13 = math.sqrt(3.0 / 8.0)
+    sq3 = math.sqrt(3.0)
+    for i in range(S.shape[0]):
+        tr = Dm[i, 0, 0] + Dm[i, 1, 1] + Dm[i, 2, 2]
+        dd = 0.0
+        for a in range(3):
+            for b in range(3):
+                v = Dm[i, a, b] - (tr / 3.0 if a == b else 0.0)
+                dd += v * v
+        gdot = math.sqrt(2.0) * math.sqrt(dd)
+        p = max(-(S[i, 0, 0] + S[i, 1, 1] + S[i, 2, 2]) / 3.0, p_floor)
+        inert = k * gdot / math.sqrt(p)
+        I[i] = inert
+        phi = phi_c + dphi * inert / (I_0 + inert)
+        for c in range(prm.shape[0]):
+            P[i, c] = prm[c]
+        if phi != phi_c:
+            s = math.sin(math.radians(phi))
+            c1 = c13 * (3.0 - s) / s
+            h_i = 1.0 / c1**2 + 1.0 / 3.0 - r / (c1 * sq3)
+            P[i, 0] = c1
+            P[i, 1] = 3.0 / 8.0 * (3.0 + s) / s
+            P[i, 9] = h_i
+            P[i, 11] = kb * h_s / (n_exp * h_i)

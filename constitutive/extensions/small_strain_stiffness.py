@@ -61,7 +61,9 @@ produced the stress, long past: ``f - 1 < (m_R - 1) R^2``).
 from __future__ import annotations
 
 import dataclasses
+import math
 
+import numba
 import numpy as np
 
 from ..base import ParameterError, State, check_bounds
@@ -137,25 +139,23 @@ class SmallStrainStiffness(ExtendedModel):
         return 1.0 + (p.m_R - 1.0) / (1.0 + np.asarray(size) / p.R) ** 2
 
     def _update_degradation(self, state: State, D, W, dt: float) -> None:
+        # compiled before and after the base update (in the element lab an update of one
+        # point costs microseconds, and the numpy version had doubled it)
         dt = float(dt)
         delta = state.strain_since_reversal
-        back = np.einsum("nij,nij->n", D, delta) < 0.0
-        delta[back] = 0.0
-        spin_d = (W @ delta - delta @ W) * dt
+        n = state.n
+        f = np.empty(n)
+        spin_d = np.empty((n, 3, 3))
+        p = self.mechanism_params
+        _reversal_start(D, W, delta, dt, float(p.m_R), float(p.R), f, spin_d)
         if self._off:
             self._base_update(state, D, W, dt)
         else:
-            mid = delta + 0.5 * (D * dt + spin_d)
-            f = self.degradation(np.sqrt(np.einsum("nij,nij->n", mid, mid)))
             s0 = state.stress.copy()
-            spin = (W @ s0 - s0 @ W) * dt
             self._base_update(state, D, W, dt)
-            scaled = s0 + spin + f[:, None, None] * (state.stress - s0 - spin)
-            det = getattr(state, "detached", None)
-            if det is not None:  # a detached point keeps the base's floor stress
-                scaled[det] = state.stress[det]
-            state.stress[...] = scaled
-        delta += D * dt + spin_d
+            # a detached point keeps the base's floor stress
+            _degrade_increment(state.stress, s0, W, f, state.detached, dt)
+        _advance_since_reversal(delta, D, spin_d, dt)
 
     def update(self, state: State, D, W, dt: float) -> None:
         D, W = check_shapes(state, D, W)
@@ -185,3 +185,60 @@ class SmallStrainStiffness(ExtendedModel):
     def wave_speed(self, state: State) -> np.ndarray:
         # the stiffest response is m_R times the base's tangent
         return self.base.wave_speed(state) * np.sqrt(self.mechanism_params.m_R)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _reversal_start(D, W, delta, dt, m_R, R, f, spin_d):
+    """Law 1 before the base update: ``Delta`` restarts where ``D : Delta < 0``; ``spin_d``
+    is its Jaumann spin term over the step and ``f`` the multiplier at mid-step."""
+    for i in range(D.shape[0]):
+        dot = 0.0
+        for a in range(3):
+            for b in range(3):
+                dot += D[i, a, b] * delta[i, a, b]
+        if dot < 0.0:
+            for a in range(3):
+                for b in range(3):
+                    delta[i, a, b] = 0.0
+        size = 0.0
+        for a in range(3):
+            for b in range(3):
+                wd = 0.0
+                dw = 0.0
+                for k in range(3):
+                    wd += W[i, a, k] * delta[i, k, b]
+                    dw += delta[i, a, k] * W[i, k, b]
+                spin_d[i, a, b] = (wd - dw) * dt
+                mid = delta[i, a, b] + 0.5 * (D[i, a, b] * dt + spin_d[i, a, b])
+                size += mid * mid
+        f[i] = 1.0 + (m_R - 1.0) / (1.0 + math.sqrt(size) / R) ** 2
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _degrade_increment(S, S0, W, f, detached, dt):
+    """Law 1 after the base update: the co-rotated stress increment scaled by ``f``
+    (detached points keep the base's stress)."""
+    spin = np.empty((3, 3))
+    for i in range(S.shape[0]):
+        if detached[i]:
+            continue
+        for a in range(3):
+            for b in range(3):
+                ws = 0.0
+                sw = 0.0
+                for k in range(3):
+                    ws += W[i, a, k] * S0[i, k, b]
+                    sw += S0[i, a, k] * W[i, k, b]
+                spin[a, b] = (ws - sw) * dt
+        for a in range(3):
+            for b in range(3):
+                S[i, a, b] = S0[i, a, b] + spin[a, b] + f[i] * (S[i, a, b] - S0[i, a, b]
+                                                                - spin[a, b])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _advance_since_reversal(delta, D, spin_d, dt):
+    for i in range(D.shape[0]):
+        for a in range(3):
+            for b in range(3):
+                delta[i, a, b] += D[i, a, b] * dt + spin_d[i, a, b]

@@ -385,6 +385,70 @@ def test_degradation_curve_keeps_the_floor_of_a_detached_point(base):
     assert np.trace(st.stress[0]) < 0.0
 
 
+def _random_points(n, seed, scale=1e-3):
+    rng = np.random.default_rng(seed)
+    s = -np.array([np.diag(rng.uniform(3e3, 3e4, 3)) for _ in range(n)])
+    s[:, 0, 1] = s[:, 1, 0] = rng.uniform(-1e3, 1e3, n)
+    D = rng.normal(size=(n, 3, 3)) * scale
+    D = 0.5 * (D + np.swapaxes(D, 1, 2))
+    Wt = rng.normal(size=(n, 3, 3)) * scale
+    return s, D, 0.5 * (Wt - np.swapaxes(Wt, 1, 2))
+
+
+def test_degradation_curve_compiled_step_matches_its_numpy_statement(base):
+    # law 1 in numpy (module docstring): Delta restarts where D : Delta < 0, f at mid-step,
+    # the co-rotated base increment scaled by f, Delta advanced with its Jaumann spin; points
+    # that reverse and points that do not, with spin (1e-13 relative)
+    m = extend(base, "small_strain_stiffness", law=1.0, m_R=6.0, R=4e-4)
+    s, D, W = _random_points(6, 11)
+    st = m.initial_state(6, s, 0.9)
+    st.strain_since_reversal[:] = 0.3 * D * 1e-1
+    st.strain_since_reversal[::2] *= -1.0  # these reverse
+    dt = 0.5
+    ref_b = base.initial_state(6, s, 0.9)
+    delta = st.strain_since_reversal.copy()
+    delta[np.einsum("nij,nij->n", D, delta) < 0.0] = 0.0
+    spin_d = (W @ delta - delta @ W) * dt
+    mid = delta + 0.5 * (D * dt + spin_d)
+    f = m.degradation(np.sqrt(np.einsum("nij,nij->n", mid, mid)))
+    s0 = ref_b.stress.copy()
+    spin = (W @ s0 - s0 @ W) * dt
+    base.update(ref_b, D, W, dt)
+    want = s0 + spin + f[:, None, None] * (ref_b.stress - s0 - spin)
+    m.update(st, D, W, dt)
+    assert not ref_b.detached.any()
+    assert rel(st.stress, want) < 1e-13
+    assert rel(st.strain_since_reversal, delta + D * dt + spin_d) < 1e-13
+    assert f.min() > 1.5 and f[::2].max() > f[1::2].min()  # restarted points are the stiffest
+
+
+def test_cohesion_update_of_a_fortran_ordered_state_is_the_same(base):
+    m = extend(base, "cohesion", c_t=2e3)
+    s, D, W = _random_points(4, 5)
+    a = m.initial_state(4, s, 0.9)
+    b = a.copy()
+    b.fields["stress"] = np.asfortranarray(b.stress)
+    m.update(a, D, W, 1.0)
+    m.update(b, D, W, 1.0)
+    assert not b.stress.flags.c_contiguous
+    np.testing.assert_array_equal(a.stress, b.stress)
+
+
+def test_check_finite_names_the_first_bad_point_and_passes_huge_finite_states():
+    from constitutive.base import State, check_finite
+
+    big = np.full((3, 3, 3), 1.5e308)  # finite entries whose sum overflows
+    check_finite("m", State(stress=big, void_ratio=np.ones(3)))
+    v = np.ones(3)
+    v[2] = np.inf
+    with pytest.raises(FloatingPointError, match="non-finite void_ratio at point 2"):
+        check_finite("m", State(stress=np.zeros((3, 3, 3)), void_ratio=v))
+    s = np.zeros((3, 3, 3))
+    s[1, 2, 0] = np.nan
+    with pytest.raises(FloatingPointError, match="m: non-finite stress at point 1"):
+        check_finite("m", State(stress=s, void_ratio=np.ones(3)))
+
+
 def test_degradation_curve_law_is_zero_or_one(base):
     with pytest.raises(ParameterError, match="law"):
         extend(base, "small_strain_stiffness", law=0.5, m_R=3.0)
@@ -415,6 +479,23 @@ def test_rate_dependence_raises_the_critical_stress_ratio_with_I(base):
     assert r_fast > r_slow * 1.03
     r_base_fast, _ = ratio(base, 3.0)
     assert r_base_fast == pytest.approx(r_base, rel=1e-9)  # the base is rate independent
+
+
+def test_rate_dependence_compiled_rows_are_packed_rows_at_phi_c_of_I(base):
+    from constitutive.extensions.rate_dependence import _rows_at_rate, packed_rows
+
+    m = extend(base, "rate_dependence", dphi=12.0, I_0=1e-4)
+    s, D, _ = _random_points(7, 2, scale=1.0)
+    D[3] = 0.0  # at rest: phi_c itself, the base's row
+    phi, I = m.friction_angle(s, D)
+    P = np.empty((7, base._prm.shape[0]))
+    Ic = np.empty(7)
+    bp = base.params
+    _rows_at_rate(s, D, base._prm, m._k, bp.p_floor, bp.phi_c, m.dphi, 1e-4, m._r, m._kb,
+                  bp.h_s, bp.n, P, Ic)
+    assert rel(Ic, I) < 1e-13 and I[3] == 0.0 and I.max() > 1e-4
+    assert rel(P, packed_rows(base, phi)) < 1e-13
+    np.testing.assert_array_equal(P[3], base._prm)
 
 
 # -- particle compliance ---------------------------------------------------------------------
