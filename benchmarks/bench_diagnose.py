@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
               f"{t['full_evaluations']:4d} {t['calibration_s']:7.1f} {t['attribution_s']:8.1f} "
               f"{per:6.3f}", flush=True)
     worst = max(rows)
-    print(f"\n{len(rows)} three-recording cases: median {sorted(rows)[len(rows) // 2]:.1f} s, "
+    print(f"\n{len(rows)} three-recording cases: median {statistics.median(rows):.1f} s, "
           f"max {worst:.1f} s on one core (target < {TARGET_S:g} s): "
           f"{'met' if worst < TARGET_S else 'NOT met'}")
     return 0

@@ -54,8 +54,8 @@ def register(subparsers) -> None:
                    help="rows per recording used while fitting (default 60)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     p.add_argument("--time-budget", type=float, default=None, metavar="S",
-                   help="seconds the candidate refits may take in all (default 49; give "
-                        "more for many recordings)")
+                   help="seconds the candidate refits, held-out checks and standard errors "
+                        "may take in all (default 51; give more for many recordings)")
     p.add_argument("--quiet", action="store_true", help="print the verdict only")
     p.set_defaults(func=run)
 

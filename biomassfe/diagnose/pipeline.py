@@ -79,9 +79,10 @@ class Settings:
     """Budgets and thresholds of :func:`diagnose` (evaluations = replays of the whole set).
 
     ``time_budget_s``: the refits and held-out fits get budgets that fit into what is left
-    of this time (measured cost of the candidate's evaluations, with floors that still make a
-    fit), no further candidate is refitted once it has passed and the leave-one-recording-out
-    second chance is skipped when it would overrun; the first refit always runs.
+    of this time once the standard errors of an accepted candidate are set aside (measured
+    cost of the candidate's evaluations, with floors that still make a fit), no further
+    candidate is refitted once it has passed and the leave-one-recording-out second chance is
+    skipped when it would overrun; the first refit always runs.
     """
 
     max_rows: int = 60
@@ -93,7 +94,7 @@ class Settings:
     refit_top: int = 3
     refit_budget: int = 44
     heldout_budget: int = 12
-    time_budget_s: float = 49.0
+    time_budget_s: float = 51.0
     delta_bic_max: float = -10.0
     heldout_gain_min: float = 0.25
     local_gain_min: float = 0.25
@@ -448,6 +449,9 @@ def _refit_fits(c, fac, names_p, base_values, start_vals, bps, base_full, ev, cf
               extra_starts=[{**start_vals, **c.screen_values}], multistart=2, keep=2,
               budget=cfg.refit_budget, seed=cfg.seed + 201 + k)
     c.evaluations += res.n_evaluations
+    # the cost near the fitted values (the screen's was an average over its grid), for the
+    # budgets of the held-out check and the standard errors
+    c.seconds_per_evaluation = res.seconds / max(res.n_evaluations, 1)
     c.base_values = {p.name: res.values[p.name] for p in bps}
     c.values = {p: res.values[p] for p in names_p}
     full = ev.blocks(_build(fac, res.values), "full")
@@ -485,9 +489,11 @@ def _refit_and_decide(cands, model, start, base_values, bps, base_full, base_fit
     done: list[Candidate] = []
 
     def left(c) -> float:
-        """Evaluations of candidate ``c`` that fit into what is left of the time budget."""
+        """Evaluations of candidate ``c`` that fit into what is left of the time budget, less
+        those of the standard errors that follow its acceptance (a Jacobian: one evaluation
+        per parameter and one at the fit)."""
         remaining = cfg.time_budget_s - (time.perf_counter() - t_start)
-        return remaining / max(c.seconds_per_evaluation, 1e-3)
+        return remaining / max(c.seconds_per_evaluation, 1e-3) - (len(bps) + len(c.params) + 1)
 
     def scaled(c, stage: str) -> Settings:
         # budgets shrink (to floors that still make a fit) when a slow mechanism would
@@ -537,7 +543,9 @@ def _refit_and_decide(cands, model, start, base_values, bps, base_full, base_fit
                 f"held-out misfit beyond noise ({c.heldout['kind']})")
             if c.heldout["gain"] >= cfg.heldout_gain_min:
                 c.accepted = True
+                t_se = time.perf_counter()
                 c.stderr = _stderr(c, bps, ev)
+                timing["stderr_s"] = time.perf_counter() - t_se
                 return c
         return None
 
@@ -669,11 +677,15 @@ def _stderr(c: Candidate, bps, ev: Evaluator) -> dict[str, float]:
     vals = {**c.base_values, **c.values}
     u = np.array([p.to_u(vals[p.name]) for p in params])
 
-    def vec(uu):
+    def blocks(uu):
         v = {p.name: p.to_v(x) for p, x in zip(params, uu, strict=True)}
-        return np.concatenate([b.ravel() for b in ev.blocks(_build(fac, v), "fit")])
+        return ev.blocks(_build(fac, v), "fit")
 
-    f0 = vec(u)
+    def vec(uu):
+        return np.concatenate([b.ravel() for b in blocks(uu)])
+
+    blocks0 = blocks(u)  # also the residuals whose autocorrelation gives n_eff
+    f0 = np.concatenate([b.ravel() for b in blocks0])
     J = np.empty((f0.size, len(params)))
     for j in range(len(params)):
         h = FD_STEP if u[j] + FD_STEP <= 1.0 else -FD_STEP
@@ -681,7 +693,7 @@ def _stderr(c: Candidate, bps, ev: Evaluator) -> dict[str, float]:
         uj[j] += h
         J[:, j] = (vec(uj) - f0) / h
     m, p = J.shape
-    n_eff = sum(stats.n_effective(row) for b in ev.blocks(_build(fac, vals), "fit") for row in b)
+    n_eff = sum(stats.n_effective(row) for b in blocks0 for row in b)
     s2 = float(f0 @ f0) / max(m - p, 1)
     try:
         JTJ = J.T @ J

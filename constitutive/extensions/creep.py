@@ -143,15 +143,14 @@ class Creep(ExtendedModel):
     def creep_direction(self, state: State) -> np.ndarray:
         """Unit creep direction ``m`` (n, 6), Mandel: proportional straining turned by
         ``omega`` towards the stress direction (module docstring)."""
-        sig = to_mandel(state.stress)
         n = state.n
-        if isinstance(self.base, Hypoplastic):
-            # compiled: the hypoplastic rate at +-E_k of every point
-            L, N = np.empty((n, 6, 6)), np.empty((n, 6))
-            hypo_tangent(state.stress, state.void_ratio, self.base._prm, L, N)
-        else:
-            L, N = rate_tangent(self.base, state)
         m = np.empty((n, 6))
+        if isinstance(self.base, Hypoplastic):
+            # compiled in one call: the hypoplastic rate at +-E_k of every point, the direction
+            _hypo_creep_direction(state.stress, state.void_ratio, self.base._prm, self.omega, m)
+            return m
+        sig = to_mandel(state.stress)
+        L, N = rate_tangent(self.base, state)
         proportional_direction(np.ascontiguousarray(L), np.ascontiguousarray(N), sig, m)
         if self.omega > 0.0:
             _turn_towards_stress(sig, m, self.omega)
@@ -180,6 +179,26 @@ class Creep(ExtendedModel):
         if bad >= 0:
             raise FloatingPointError(f"{self.name}: non-finite creep state at point {bad} in a "
                                      f"step of {dt:.3g} s")
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _hypo_creep_direction(S, E, prm, omega, m):
+    """:meth:`Creep.creep_direction` of a hypoplastic base, into ``m``."""
+    n = S.shape[0]
+    sig = np.empty((n, 6))
+    for i in range(n):
+        sig[i, 0] = S[i, 0, 0]
+        sig[i, 1] = S[i, 1, 1]
+        sig[i, 2] = S[i, 2, 2]
+        sig[i, 3] = S[i, 0, 1] * SQ2
+        sig[i, 4] = S[i, 1, 2] * SQ2
+        sig[i, 5] = S[i, 0, 2] * SQ2
+    L = np.empty((n, 6, 6))
+    N = np.empty((n, 6))
+    hypo_tangent(S, E, prm, L, N)
+    proportional_direction(L, N, sig, m)
+    if omega > 0.0:
+        _turn_towards_stress(sig, m, omega)
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -116,3 +116,16 @@ def test_cli_on_files(control_case, tmp_path, capsys):
     rc = main(["diagnose", *paths, "--time-budget", "0", "--quiet"])
     assert rc == 2
     assert "--time-budget = 0.0 s; allowed: > 0" in capsys.readouterr().err
+
+
+def test_cli_help_states_the_default_time_budget():
+    import argparse
+
+    from biomassfe.diagnose.cli import register
+    from biomassfe.diagnose.pipeline import Settings
+
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers())
+    sub = ap._subparsers._group_actions[0].choices["diagnose"]  # noqa: SLF001
+    text = " ".join(sub.format_help().split())
+    assert f"(default {Settings().time_budget_s:g};" in text
