@@ -766,6 +766,12 @@ def verdict_text(diag: Diagnosis) -> str:
             if best.heldout is not None:
                 why += (f" but removes only {100 * best.heldout['gain']:.0f} % of the misfit "
                         "beyond noise on held-out data")
+            elif math.isfinite(best.local_gain):
+                why += (f" but removes only {100 * best.local_gain:.0f} % of the misfit beyond "
+                        "noise where the mismatch lives")
+            elif math.isfinite(best.rmse_gain):
+                why += (f" but removes only {100 * best.rmse_gain:.0f} % of the RMSE beyond "
+                        "noise")
         hinted = [g for g in diag.signatures if g.get("hint")]
         sig = ""
         if hinted:

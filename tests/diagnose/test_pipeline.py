@@ -13,11 +13,13 @@ positive held-out gain), and the JSON contract and report files.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 
 import pytest
 
-from biomassfe.diagnose.pipeline import VERDICTS, Settings, diagnose
+from biomassfe.diagnose.pipeline import VERDICTS, Settings, diagnose, verdict_text
 from biomassfe.diagnose.report import write_report
 from biomassfe.recordings import read_recording, write_recording
 
@@ -64,6 +66,22 @@ def test_concealed_creep_is_found(creep_case):
     # the mismatch is located somewhere in the recordings, with shares that add up
     assert d.mismatch and all(0 < w.share <= 1 for w in d.mismatch)
     assert sum(w.share for w in d.windows) == pytest.approx(1.0)
+
+
+def test_unexplained_verdict_says_why_its_best_candidate_was_refused(creep_case):
+    # the creep case's accepted candidate, as if it had failed each later test in turn
+    _, d, _ = creep_case
+    c = dataclasses.replace(d.accepted, accepted=False, heldout=None, local_gain=math.nan,
+                            rmse_gain=0.04)
+    u = dataclasses.replace(d, verdict="unexplained", accepted=None, candidates=[c])
+    assert "removes only 4 % of the RMSE beyond noise" in verdict_text(u)
+    c.local_gain = 0.12
+    assert "removes only 12 % of the misfit beyond noise where the mismatch lives" in (
+        verdict_text(u))
+    c.heldout = {"gain": -0.08, "kind": "time halves"}
+    text = verdict_text(u)
+    assert "removes only -8 % of the misfit beyond noise on held-out data" in text
+    assert f"reaches delta BIC = {c.delta_bic:.0f}" in text and "Verdict: unexplained" in text
 
 
 def test_control_says_none(control_case):
