@@ -7,7 +7,10 @@ Cases (each three recordings, 1 % noise, started from ``pine-as-ground``):
 * the full demo case (``demos/diagnose_concealed.py``: an oedometer with three holds and an
   unload-reload loop, two simple-shear tests; concealed creep);
 * one benchmark case per mechanism of :mod:`biomassfe.diagnose.synthetic` (its first seed)
-  and one control.
+  and one control;
+* ``age-creep-variant``: the slowest case of ``diagnose-benchmark --variants`` (age creep of
+  :mod:`biomassfe.diagnose.variants` with ``t_0`` = 6 s, whose replays keep the lab's steps
+  in most rows).
 
 Printed per case: seconds, verdict, evaluations (replays of the whole set while fitting), full
 resolution replays, the split into calibration and attribution, and the cost of one
@@ -48,14 +51,23 @@ def _demo_recordings():
     return [read_recording(p) for p in mod.record(tmp, small=False)]
 
 
+#: the slowest variant case: (mechanism, case index) of ``case_specs(6, 6, variant=True)``
+SLOWEST_VARIANT = ("creep", 4)
+
+
 def _case_recordings(name: str):
     from biomassfe.diagnose.benchmark import case_specs
     from biomassfe.diagnose.synthetic import MECHANISMS, make_case
 
+    if name == "age-creep-variant":
+        mech, idx = SLOWEST_VARIANT
+        spec = next(s for s in case_specs(6, 0, variant=True) if s[0] == mech and s[2] == idx)
+        return make_case(spec[0], spec[1], index=spec[2], variant=True).recordings
     specs = case_specs(1, 1)
     mech = None if name == "control" else name
     if mech is not None and mech not in MECHANISMS:
-        raise SystemExit(f"unknown case {name!r}; known: demo, control, {', '.join(MECHANISMS)}")
+        raise SystemExit(f"unknown case {name!r}; known: demo, control, age-creep-variant, "
+                         f"{', '.join(MECHANISMS)}")
     spec = next(s for s in specs if s[0] == mech)
     return make_case(spec[0], spec[1], index=spec[2]).recordings
 
@@ -65,7 +77,8 @@ def main(argv=None) -> int:
     from biomassfe.diagnose.synthetic import MECHANISMS
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--cases", default="demo," + ",".join(MECHANISMS) + ",control")
+    ap.add_argument("--cases", default="demo," + ",".join(MECHANISMS)
+                    + ",control,age-creep-variant")
     ap.add_argument("--repeat", type=int, default=1)
     a = ap.parse_args(argv)
     rows = []
