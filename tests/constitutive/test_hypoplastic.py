@@ -117,7 +117,10 @@ def test_compiled_kernel_matches_tensor_form_of_table_2_1():
     W = 0.5 * (G - G.transpose(0, 2, 1))
     ref_s, ref_e = rate_numpy(model.params, stress, e, D, W)
     state = model.initial_state(n, stress, e)
-    dt = 1e-9  # one Euler step: (new - old)/dt is the kernel's rate
+    # one Euler step: (new - old)/dt is the kernel's rate, up to the round-off of the state
+    # over dt: a few ulp of e (~0.5) are some 3e-16 / dt, at dt = 1e-9 above the 1e-5
+    # tolerance of the smallest void-ratio rate here (0.013: 1.3e-7); at 1e-7 far below it
+    dt = 1e-7
     euler = pine(integrator="euler")
     euler.update(state, D, W, dt)
     got = (state.stress - stress) / dt
