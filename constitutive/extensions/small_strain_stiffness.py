@@ -188,6 +188,20 @@ class SmallStrainStiffness(ExtendedModel):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _corotation(W, X, i, dt, out):
+    """``out = (W X - X W) dt`` at point ``i``: the co-rotation of the tensor ``X`` over the
+    step (Jaumann)."""
+    for a in range(3):
+        for b in range(3):
+            wx = 0.0
+            xw = 0.0
+            for k in range(3):
+                wx += W[i, a, k] * X[i, k, b]
+                xw += X[i, a, k] * W[i, k, b]
+            out[a, b] = (wx - xw) * dt
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _reversal_start(D, W, delta, dt, m_R, R, f, spin_d):
     """Law 1 before the base update: ``Delta`` restarts where ``D : Delta < 0``; ``spin_d``
     is its Jaumann spin term over the step and ``f`` the multiplier at mid-step."""
@@ -200,15 +214,10 @@ def _reversal_start(D, W, delta, dt, m_R, R, f, spin_d):
             for a in range(3):
                 for b in range(3):
                     delta[i, a, b] = 0.0
+        _corotation(W, delta, i, dt, spin_d[i])
         size = 0.0
         for a in range(3):
             for b in range(3):
-                wd = 0.0
-                dw = 0.0
-                for k in range(3):
-                    wd += W[i, a, k] * delta[i, k, b]
-                    dw += delta[i, a, k] * W[i, k, b]
-                spin_d[i, a, b] = (wd - dw) * dt
                 mid = delta[i, a, b] + 0.5 * (D[i, a, b] * dt + spin_d[i, a, b])
                 size += mid * mid
         f[i] = 1.0 + (m_R - 1.0) / (1.0 + math.sqrt(size) / R) ** 2
@@ -222,14 +231,7 @@ def _degrade_increment(S, S0, W, f, detached, dt):
     for i in range(S.shape[0]):
         if detached[i]:
             continue
-        for a in range(3):
-            for b in range(3):
-                ws = 0.0
-                sw = 0.0
-                for k in range(3):
-                    ws += W[i, a, k] * S0[i, k, b]
-                    sw += S0[i, a, k] * W[i, k, b]
-                spin[a, b] = (ws - sw) * dt
+        _corotation(W, S0, i, dt, spin)
         for a in range(3):
             for b in range(3):
                 S[i, a, b] = S0[i, a, b] + spin[a, b] + f[i] * (S[i, a, b] - S0[i, a, b]
