@@ -98,8 +98,11 @@ def mesh_polygon(
         Remove a vertex when it lies within this distance [m] of the chord joining its kept
         neighbours and both its segments carry the same tag (tag changes and corners stay). 0
         (default) keeps every vertex, so the domain is reproduced exactly; a positive value
-        coarsens a finely resolved, nearly straight boundary at the price of an area change of
-        at most ``simplify_tol`` times the boundary length.
+        coarsens a finely resolved, nearly straight boundary. The area a loop gains or loses
+        in all stays within ``simplify_tol * h / 4`` (vertices whose removal would take it
+        further are kept): on a boundary that bulges one way, e.g. a spreading free surface,
+        every removal cuts off area of the same sign, and repeated remeshing would
+        accumulate it.
     walls, params : mapping, optional
         Passed through to the returned mesh.
     max_cells : int
@@ -125,7 +128,11 @@ def mesh_polygon(
             raise GeometryError("polylines", f"min r = {rmin:g}", "r >= 0 for an axisymmetric mesh")
     if simplify_tol:
         tol = _check_nonneg("simplify_tol", simplify_tol)
-        simplified = [_simplify(xy, t, tol) for xy, t in zip(loops, loop_tags, strict=True)]
+        h_ref = float(h) if h is not None else float(
+            np.median(np.concatenate([_seg_lengths(xy) for xy in loops])))
+        budget = 0.25 * tol * h_ref
+        simplified = [_simplify(xy, t, tol, budget)
+                      for xy, t in zip(loops, loop_tags, strict=True)]
         loops = [s[0] for s in simplified]
         loop_tags = [s[1] for s in simplified]
     _check_simple(loops, scale)
@@ -386,14 +393,16 @@ def _clean_loops(
     return out_xy, out_t
 
 
-def _simplify(xy: np.ndarray, t: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Drop vertices within ``tol`` of the chord of their kept neighbours (same tag both sides)."""
+def _simplify(xy: np.ndarray, t: np.ndarray, tol: float, area_budget: float = math.inf
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Drop vertices within ``tol`` of the chord of their kept neighbours (same tag both sides)
+    while the loop's net area change stays within ``area_budget``."""
     n = len(xy)
     change = np.flatnonzero(t != np.roll(t, 1))  # vertices where the tag changes
     start = int(change[0]) if len(change) else 0
     order = (np.arange(n) + start) % n
     p, tt = np.ascontiguousarray(xy[order], dtype=float), np.ascontiguousarray(t[order])
-    kept_idx = _simplify_kernel(p, tt.astype(np.int64), float(tol))
+    kept_idx = _simplify_kernel(p, tt.astype(np.int64), float(tol), float(area_budget))
     out_xy, out_t = p[kept_idx], tt[kept_idx]
     if len(out_xy) < 3:
         return xy, t
@@ -401,41 +410,54 @@ def _simplify(xy: np.ndarray, t: np.ndarray, tol: float) -> tuple[np.ndarray, np
 
 
 @numba.njit(cache=True)
-def _simplify_kernel(p, tt, tol):
+def _run_area(p, first, last, end):
+    """Signed area enclosed by the path ``p[first] .. p[last], p[end]`` and the chord back
+    to ``p[first]`` (shoelace): what the loop loses (or, negative, gains) when the chord
+    replaces the path; one sign convention along a loop, so the runs' areas add up."""
+    a = 0.0
+    x0, y0 = p[first, 0], p[first, 1]
+    for j in range(first, last):
+        a += (p[j, 0] - x0) * (p[j + 1, 1] - y0) - (p[j + 1, 0] - x0) * (p[j, 1] - y0)
+    a += (p[last, 0] - x0) * (p[end, 1] - y0) - (p[end, 0] - x0) * (p[last, 1] - y0)
+    return 0.5 * a
+
+
+@numba.njit(cache=True)
+def _simplify_kernel(p, tt, tol, area_budget):
     """Indices of the kept vertices of the greedy pass of :func:`_simplify` (compiled loop).
 
-    ``tt[k]`` is the tag of segment ``p[k] -> p[k+1]``; a vertex is kept where the tag changes
-    or where dropping it would move one of the vertices dropped since the last kept one
-    further than ``tol`` from the chord (or outside its span).
+    ``tt[k]`` is the tag of segment ``p[k] -> p[k+1]``; a vertex is kept where the tag changes,
+    where dropping it would move one of the vertices dropped since the last kept one further
+    than ``tol`` from the chord (or outside its span), or where the area cut off by the
+    chord, added to that of the runs already dropped, would exceed ``area_budget``.
     """
     n = p.shape[0]
     kept = np.empty(n, dtype=np.int64)
     kept[0] = 0
     m = 1
+    cut = 0.0  # signed area of the runs dropped so far
     for k in range(1, n):
         nxt = (k + 1) % n
+        last = kept[m - 1]
         if tt[k] != tt[k - 1]:
+            cut += _run_area(p, last, k - 1, k)
             kept[m] = k
             m += 1
             continue
-        last = kept[m - 1]
         ax, ay = p[last, 0], p[last, 1]
         abx, aby = p[nxt, 0] - ax, p[nxt, 1] - ay
         lab = math.hypot(abx, aby)
-        if lab == 0.0:
-            kept[m] = k
-            m += 1
-            continue
-        ok = True
+        ok = lab > 0.0
         for j in range(last + 1, k + 1):
+            if not ok:
+                break
             cx, cy = p[j, 0] - ax, p[j, 1] - ay
             d = abs(abx * cy - aby * cx) / lab
             s = (cx * abx + cy * aby) / (lab * lab)
-            if not (d <= tol and s > 0.0 and s < 1.0):
-                ok = False
-                break
-        if ok:
+            ok = d <= tol and s > 0.0 and s < 1.0
+        if ok and abs(cut + _run_area(p, last, k, nxt)) <= area_budget:
             continue
+        cut += _run_area(p, last, k - 1, k)
         kept[m] = k
         m += 1
     return kept[:m]

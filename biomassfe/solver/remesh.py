@@ -256,14 +256,15 @@ class Remesher:
         check_every: look at the cell shapes every this many steps.
         refine: local refinements (default: the mesh's own).
         simplify_tol: m; boundary vertices within this of the chord of their neighbours are
-            dropped (default ``0.02 h``), so that the boundary does not accumulate vertices.
+            dropped (default ``0.02 h``), so that the boundary does not accumulate vertices;
+            the net area change of a loop stays within ``simplify_tol * h / 4``.
         conserve_mass: rescale the transferred masses to the old total (module docstring).
         min_gap: cut off boundary features thinner than this many ``h`` when they would
             leave slivers (:func:`remesh`).
         smoothing: gmsh smoothing passes of each new mesh (None: the generators' 2). 0 saves a
             third of the meshing time but leaves more cells thinner than ``min_gap``, whose
-            removal loses mass (a collapsing column: 1.2 % over 30 remeshes instead of 0.06 %
-            without the conserving correction).
+            removal changes the mass (a collapsing column without the conserving correction:
+            0.25 % over 30 remeshes instead of 0.015 %).
         reports: one :class:`RemeshReport` per remesh.
         seconds: wall-clock seconds spent in this hook (quality checks and remeshes).
     """

@@ -154,6 +154,34 @@ def test_simplify_drops_collinear_vertices_only_within_a_tag():
     assert m.n_points < mesh_polygon([xy], [tags], 0.2).n_points
 
 
+def test_simplify_keeps_the_area_of_a_bulging_boundary_within_its_budget():
+    # a circle (R = 1, 400 vertices): every chord cuts area off the same way, so dropping all
+    # vertices within tol of a chord loses 0.1 % of it (repeated remeshing of a convex free
+    # surface would accumulate that); with the budget the area changes by at most
+    # tol * h / 4 in all
+    from meshes.remesh import _simplify
+
+    a = np.linspace(0.0, 2 * np.pi, 400, endpoint=False)
+    xy = np.c_[np.cos(a), np.sin(a)]
+    tags = np.ones(400, int)
+    exact = polygon_area([xy])
+    tol, h = 1e-3, 0.05
+    free, _ = _simplify(xy, tags, tol)  # no budget
+    assert exact - polygon_area([free]) > 100 * 0.25 * tol * h
+    m = mesh_polygon([xy], [tags], h, simplify_tol=tol)
+    assert abs(m.area() - exact) <= 0.25 * tol * h * (1 + 1e-9)
+    # a boundary with structure in both directions (a square with a +-tol/2 zigzag) loses
+    # and gains alternately: most of its vertices still go (all but the corners without
+    # the budget)
+    t = np.linspace(0.0, 1.0, 201)[:-1]
+    zig = 0.5 * tol * (-1.0) ** np.arange(200)
+    sq = np.concatenate([np.c_[t, zig], np.c_[1 - zig, t], np.c_[1 - t, 1 + zig],
+                         np.c_[zig, 1 - t]])
+    kept, _ = _simplify(sq, np.ones(800, int), tol, 0.25 * tol * h)
+    assert len(kept) < 0.25 * len(sq)
+    assert abs(polygon_area([kept]) - polygon_area([sq])) <= 0.25 * tol * h * (1 + 1e-9)
+
+
 def test_duplicate_vertex_is_merged():
     xy = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     m = mesh_polygon([xy], [np.array([1, 9, 2, 3, 4])], 0.2)

@@ -10,7 +10,8 @@ the last fresh mesh, which a sharp front can force below 15 deg), in the mass te
 
 * Remeshing: over the first 0.15 s (20+ remeshes) the mass transferred by the remeshes drifts
   by less than 0.5 % (the issue's tolerance; no conserving correction applied) and the run
-  does not fail.
+  does not fail. Measured: 0.015 % over 30 remeshes; 0.66 % over 25 on one machine before the
+  boundary simplification had its area budget (every chord cut area off the convex front).
 * Runout: Lube, Huppert, Sparks & Freundt (2005, Phys. Rev. E 72, 041301), two-dimensional
   collapses of sands and other dry granular materials on a horizontal base:
   ``(L_inf - L0) / L0 = 1.2 a`` for ``a < 1.8``, and the top of the column does not move for
@@ -19,12 +20,14 @@ the last fresh mesh, which a sharp front can force below 15 deg), in the mass te
   0.26`` and ``I_0 = 0.279`` of Jop et al., d = 0.5 mm, rho_p = 2650 kg/m3, on a rough (no-slip)
   base. Tolerance 30 % (the scatter of their data and the material dependence reported by
   Balmforth & Kerswell 2005). Measured with h = 4 mm, remeshing on distortion checked
-  every 20 steps: 0.50 at a = 0.5 (9 remeshes) and 1.24 at a = 1 (22 remeshes). The front
-  depends on the remeshing: checked every 10 steps 0.61 and 1.26, remeshing every 100 steps
-  as well 1.22 at a = 1 (1.20 with h = 3 mm). The top stays at H0 for a = 0.5 and sinks by
-  8-10 % at a = 1, close to their transition at 1.15. The runout is frictional: the glass
-  beads above (mu_s = 0.38) on the same rough base run out to 1.88 L0 at a = 1, about
-  1.2 a x 0.60 / 0.38, as a friction-controlled spreading predicts.
+  every 20 steps: 0.61 at a = 0.5 (13 remeshes) and 1.17 at a = 1 (19 remeshes). The front
+  depends on the remeshing: before the area budget of the boundary simplification 0.57 and
+  1.18 on the same machine, 0.50 and 1.24 on another, where checking every 10 steps gave
+  0.61 and 1.26 and remeshing every 100 steps as well 1.22 at a = 1 (1.20 with h = 3 mm).
+  The top stays at H0 for a = 0.5 and sinks by 8-10 % at a = 1, close to their transition
+  at 1.15. The runout is frictional: the glass beads above (mu_s = 0.38) on the same rough
+  base run out to 1.88 L0 at a = 1, about 1.2 a x 0.60 / 0.38, as a friction-controlled
+  spreading predicts.
 """
 
 from __future__ import annotations
