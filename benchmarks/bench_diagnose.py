@@ -51,7 +51,8 @@ def _demo_recordings():
     return [read_recording(p) for p in mod.record(tmp, small=False)]
 
 
-#: the slowest variant case: (mechanism, case index) of ``case_specs(6, 6, variant=True)``
+#: the slowest variant case: (mechanism, case index) as ``diagnose-benchmark --variants``
+#: numbers them (its mechanisms in the order of ``variants.VARIANTS``)
 SLOWEST_VARIANT = ("creep", 4)
 
 
@@ -60,8 +61,11 @@ def _case_recordings(name: str):
     from biomassfe.diagnose.synthetic import MECHANISMS, make_case
 
     if name == "age-creep-variant":
+        from biomassfe.diagnose.variants import VARIANTS
+
         mech, idx = SLOWEST_VARIANT
-        spec = next(s for s in case_specs(6, 0, variant=True) if s[0] == mech and s[2] == idx)
+        specs = case_specs(6, 0, mechanisms=list(VARIANTS), variant=True)
+        spec = next(s for s in specs if s[0] == mech and s[2] == idx)
         return make_case(spec[0], spec[1], index=spec[2], variant=True).recordings
     specs = case_specs(1, 1)
     mech = None if name == "control" else name
