@@ -24,6 +24,9 @@ class ParameterSet:
     source: str
     values: dict  # field name -> value, SI
     file: str
+    #: moisture content of the material as a fraction (0.3 = 30 %), where the set's source
+    #: gives one (Table 6.1); a property of the sample, not a model parameter
+    moisture_content: float | None = None
 
 
 def _to_si(raw: dict, where: str) -> dict:
@@ -44,29 +47,83 @@ def _to_si(raw: dict, where: str) -> dict:
     return out
 
 
+def _sets_of(data: dict, file: str, required=("name", "model", "source", "parameters")):
+    out = []
+    for i, entry in enumerate(data.get("set", [])):
+        where = f"{file} set #{i + 1}"
+        for key in required:
+            if key not in entry:
+                raise ValueError(f"{where}: missing key '{key}'")
+        mc = entry.get("moisture_content")
+        out.append(ParameterSet(
+            name=entry.get("name", Path(file).stem),
+            model=entry["model"],
+            material=entry.get("material", ""),
+            source=entry.get("source", file),
+            values=_to_si(entry["parameters"], f"{where} ({entry.get('name', '')})"),
+            file=file,
+            moisture_content=None if mc is None else float(mc),
+        ))
+    return out
+
+
 @lru_cache(maxsize=1)
 def _all() -> dict[str, ParameterSet]:
     sets: dict[str, ParameterSet] = {}
     for path in sorted(_DIR.glob("*.toml")):
         with path.open("rb") as fh:
             data = tomllib.load(fh)
-        for i, entry in enumerate(data.get("set", [])):
-            where = f"{path.name} set #{i + 1}"
-            for key in ("name", "model", "source", "parameters"):
-                if key not in entry:
-                    raise ValueError(f"{where}: missing key '{key}'")
-            ps = ParameterSet(
-                name=entry["name"],
-                model=entry["model"],
-                material=entry.get("material", ""),
-                source=entry["source"],
-                values=_to_si(entry["parameters"], f"{where} ({entry['name']})"),
-                file=path.name,
-            )
+        for i, ps in enumerate(_sets_of(data, path.name)):
             if ps.name in sets:
-                raise ValueError(f"{where}: parameter set name {ps.name!r} used twice")
+                raise ValueError(f"{path.name} set #{i + 1}: parameter set name {ps.name!r} "
+                                 "used twice")
             sets[ps.name] = ps
     return sets
+
+
+def read_file(path: str | Path, model: str) -> ParameterSet:
+    """The first ``[[set]]`` of ``model`` in a TOML file (a ``fitted.toml`` that ``biomassfe
+    calibrate`` wrote, or a copy of a file of ``constitutive/parameters/``)."""
+    path = Path(path)
+    with path.open("rb") as fh:
+        data = tomllib.load(fh)
+    sets = [ps for ps in _sets_of(data, str(path), required=("model", "parameters"))
+            if ps.model == model]
+    if not sets:
+        raise ValueError(f"{path}: no [[set]] for model {model!r}")
+    return sets[0]
+
+
+def resolve(spec: str, model: str, base: str | Path | None = None):
+    """``(parameters, ParameterSet)`` for ``spec``: a named set or a path to a TOML file of
+    ``[[set]]`` tables (relative paths against ``base``). Unknown parameters or values out of
+    range raise (``ParameterError`` names the field)."""
+    path = Path(spec)
+    if base is not None and not path.is_absolute():
+        path = Path(base) / path
+    if spec not in _all() and (path.suffix == ".toml" or path.exists()):
+        if not path.is_file():
+            raise FileNotFoundError(f"parameter file {path} does not exist")
+        ps = read_file(path, model)
+    else:
+        if spec not in _all():
+            raise KeyError(f"unknown parameter set {spec!r}; available: {sorted(_all())}")
+        ps = _all()[spec]
+        if ps.model != model:
+            raise ValueError(f"parameter set {spec!r} is for model {ps.model!r}, not {model!r}")
+    return _build(ps), ps
+
+
+def _build(ps: ParameterSet):
+    from .base import model_class
+
+    cls = model_class(ps.model).Parameters
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(ps.values) - known
+    if unknown:
+        raise ValueError(f"{ps.file} ({ps.name}): unknown parameters {sorted(unknown)} for "
+                         f"{ps.model}")
+    return cls(**ps.values)
 
 
 def parameter_sets(model: str | None = None) -> dict[str, ParameterSet]:
@@ -76,17 +133,10 @@ def parameter_sets(model: str | None = None) -> dict[str, ParameterSet]:
 
 def load(name: str, model: str | None = None):
     """The validated parameter dataclass of set ``name`` (for ``model``, if given)."""
-    from .base import model_class
-
     sets = _all()
     if name not in sets:
         raise KeyError(f"unknown parameter set {name!r}; available: {sorted(sets)}")
     ps = sets[name]
     if model is not None and ps.model != model:
         raise ValueError(f"parameter set {name!r} is for model {ps.model!r}, not {model!r}")
-    cls = model_class(ps.model).Parameters
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(ps.values) - known
-    if unknown:
-        raise ValueError(f"{ps.file} ({name}): unknown parameters {sorted(unknown)} for {ps.model}")
-    return cls(**ps.values)
+    return _build(ps)

@@ -25,14 +25,12 @@ import dataclasses
 import json
 import math
 import sys
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 import constitutive
-
-_UNIT_SUFFIXES = {"_kPa": 1e3, "_MPa": 1e6, "_GPa": 1e9, "_mm": 1e-3}
+from constitutive.parametersets import resolve as resolve_parameters
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -81,38 +79,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # -- parameter files -------------------------------------------------------------------------
-def _to_si(raw: dict) -> dict:
-    out = {}
-    for key, value in raw.items():
-        for suffix, factor in _UNIT_SUFFIXES.items():
-            if key.endswith(suffix):
-                out[key[: -len(suffix)]] = float(value) * factor
-                break
-        else:
-            out[key] = value
-    return out
-
-
 def load_start(model: str, spec: str | None):
     """The start parameters: None (defaults), a set name, or a TOML file of ``[[set]]`` tables."""
     cls = constitutive.model_class(model).Parameters
     if spec is None:
         return cls(), None
-    path = Path(spec)
-    if path.suffix == ".toml" and path.exists():
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-        sets = [s for s in data.get("set", []) if s.get("model", model) == model]
-        if not sets:
-            raise ValueError(f"{path}: no [[set]] for model {model!r}")
-        entry = sets[0]
-        values = _to_si(entry.get("parameters", {}))
-        return cls(**values), {"name": entry.get("name", path.stem), "keys": list(values),
-                               "material": entry.get("material", ""), "source": str(path)}
-    params = constitutive.load_parameters(spec, model=model)
-    ps = constitutive.parameter_sets(model)[spec]
-    return params, {"name": spec, "keys": list(ps.values), "material": ps.material,
-                    "source": ps.source}
+    params, ps = resolve_parameters(spec, model)
+    named = spec in constitutive.parameter_sets()
+    return params, {"name": ps.name, "keys": list(ps.values), "material": ps.material,
+                    "source": ps.source if named else ps.file}
 
 
 def _fmt(v) -> str:
