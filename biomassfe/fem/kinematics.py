@@ -175,3 +175,49 @@ def explicit_velocity_update(v, f, inv_mass, dt, alpha, free):
                 elif vc < 0.0:
                     fc += alpha * abs(fc)
             v[a, c] += w * fc
+
+
+@numba.njit(cache=True)
+def smallest_angle(x, cells):
+    """The smallest interior angle over all cells, degrees (0 for a collapsed cell; 180 for no
+    cells). The smallest angle of a triangle lies opposite its shortest edge: sin = 2A / (b c)
+    with b, c the two longer edges."""
+    best = 1.0  # the largest cosine seen: cos(theta_min)
+    for e in range(cells.shape[0]):
+        i, j, k = cells[e, 0], cells[e, 1], cells[e, 2]
+        l1 = (x[j, 0] - x[k, 0]) ** 2 + (x[j, 1] - x[k, 1]) ** 2
+        l2 = (x[k, 0] - x[i, 0]) ** 2 + (x[k, 1] - x[i, 1]) ** 2
+        l3 = (x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2
+        a = min(l1, min(l2, l3))
+        c = max(l1, max(l2, l3))
+        b = l1 + l2 + l3 - a - c
+        if b <= 0.0 or c <= 0.0:
+            return 0.0
+        cos = (b + c - a) / (2.0 * math.sqrt(b * c))
+        if cos > best or e == 0:
+            best = cos
+    if cells.shape[0] == 0:
+        return 180.0
+    return math.degrees(math.acos(min(max(best, -1.0), 1.0)))
+
+
+@numba.njit(cache=True)
+def distortion_time(v, cells, altitude):
+    """The shortest time in which a cell's nodes, moving apart at their current relative
+    speed, would travel its smallest altitude: ``min_e altitude_e / max_ab |v_a - v_b|``
+    (inf when nothing moves), and that cell."""
+    best = math.inf
+    where = -1
+    for e in range(cells.shape[0]):
+        dv = 0.0
+        for p in range(3):
+            a, b = cells[e, p], cells[e, (p + 1) % 3]
+            d = (v[a, 0] - v[b, 0]) ** 2 + (v[a, 1] - v[b, 1]) ** 2
+            if d > dv:
+                dv = d
+        if dv > 0.0:
+            t = altitude[e] / math.sqrt(dv)
+            if t < best:
+                best = t
+                where = e
+    return best, where

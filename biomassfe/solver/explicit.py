@@ -64,7 +64,14 @@ from meshes import TriMesh
 from .damping import KineticEnergyStop, bulk_viscosity
 from .outlets import Pressure, SinkLine
 from .stability import SolverError, effective_viscosity, first_nonfinite, stable_time_step
-from .walls import Fix, RigidWall, enforce_wall
+from .walls import (
+    Fix,
+    RigidWall,
+    SideWalls,
+    apply_side_friction,
+    enforce_walls,
+    side_friction_forces,
+)
 
 _VOLUMETRIC = ("patch", "nodal", "cell")
 #: the parts of a step timed in ``Solver.timings`` (the rest of the stage time -- outlets,
@@ -101,6 +108,12 @@ class SolverOptions:
         record_every: append a row to ``history`` every this many steps.
         progress_every_s: print a progress line to stderr every this many wall-clock seconds
             (rank 0; 0 = never).
+        distortion: also limit the step so that the nodes of no cell move, relative to each
+            other, by more than this fraction of the cell's smallest altitude in one step
+            (None: no such limit). The stability limit does not prevent a cell from being
+            sheared flat and inverted between two remeshing checks where the flow is fast and
+            the cells thin (the corner of a hopper outlet); this keeps each step's distortion
+            small enough for the remesher to act first.
     """
 
     safety: float = 0.7
@@ -118,6 +131,7 @@ class SolverOptions:
     sink_every: int = 10
     record_every: int = 10
     progress_every_s: float = 0.0
+    distortion: float | None = None
 
     def __post_init__(self):
         if not (0.0 < self.safety <= 1.0):
@@ -129,6 +143,9 @@ class SolverOptions:
             raise ValueError(f"SolverOptions.depth = {self.depth!r}; allowed: (0, inf) m")
         if self.dt is not None and not self.dt > 0:
             raise ValueError(f"SolverOptions.dt = {self.dt!r}; allowed: None or (0, inf) s")
+        if self.distortion is not None and not 0.0 < self.distortion <= 1.0:
+            raise ValueError(f"SolverOptions.distortion = {self.distortion!r}; allowed: None "
+                             "or (0, 1]")
 
 
 @dataclass
@@ -220,7 +237,7 @@ class Solver:
                  fixes: Iterable[Fix] = (), loads: Iterable[Pressure] = (),
                  sinks: Iterable[SinkLine] = (), options: SolverOptions | None = None,
                  comm=None, cell_mass: np.ndarray | None = None,
-                 patches: np.ndarray | None = None):
+                 patches: np.ndarray | None = None, side_walls: SideWalls | None = None):
         from biomassfe.fem.distributed import DistributedMesh
 
         if comm is None:
@@ -235,6 +252,7 @@ class Solver:
         self.fixes = list(fixes)
         self.loads = list(loads)
         self.sinks = list(sinks)
+        self.side_walls = side_walls
         self.axisymmetric = self.dmesh.axisymmetric
         self.depth = float(self.options.depth)
         self.gravity = np.asarray(gravity, dtype=float)
@@ -485,6 +503,7 @@ class Solver:
         return st["g_from"] + s * (st["g_to"] - st["g_from"])
 
     _stage_ctx: dict | None = None
+    _side_budget: np.ndarray | None = None
 
     def _internal_force(self) -> None:
         """Geometry at the current x, bulk viscosity, averaged pressure, and f = f_ext - f_int."""
@@ -516,6 +535,13 @@ class Solver:
         self._combine_pairs(f)
         # after the sum: the nodal masses are already totals on every copy of a shared node
         f += self.mass[:, None] * self._gravity_at(self.t)
+        sw = self.side_walls
+        if sw is not None and not self.axisymmetric:
+            budget = np.zeros(len(f))
+            side_friction_forces(self.cells, stress, self.volume, 2.0 * sw.mu / sw.spacing,
+                                 budget)
+            self.dmesh.sum_shared(budget)
+            self._side_budget = budget
 
     def _stable_dt(self) -> float:
         opts = self.options
@@ -537,6 +563,10 @@ class Solver:
             dt_local, self._dt_cell = stable_time_step(self.altitude, self._wave, self._theta,
                                                        b1, b2, nu)
             dt_local *= opts.safety
+            if opts.distortion is not None and self.n_cells:
+                t_def, e_def = _kin.distortion_time(self.v, self.cells, self.altitude)
+                if opts.distortion * t_def < dt_local:
+                    dt_local, self._dt_cell = opts.distortion * t_def, int(e_def)
         value = status if status < 0 else dt_local
         if self.comm.size > 1:
             value = self.dmesh.allreduce(value, "min")
@@ -595,6 +625,8 @@ class Solver:
         v = self.v
         free = self._free_mask() if damping > 0.0 else self._all_free
         _kin.explicit_velocity_update(v, self.f, self.inv_mass, dt_avg, float(damping), free)
+        if self._side_budget is not None:
+            apply_side_friction(v, self._side_budget, self.inv_mass, dt_avg)
         t_mid = self.t + 0.5 * dt
         # prescribed velocities, then rigid walls (twice: a node in a corner meets both)
         fixes = [(fx, nodes) for fx, nodes in zip(self.fixes, self._fix_nodes, strict=True)
@@ -611,13 +643,9 @@ class Solver:
                 v[nodes, 1] = vy
             own = self.owned[nodes]
             impulses[k] = (self.mass[nodes][own, None] * (v[nodes][own] - before[own])).sum(0)
-        capture_default = self.h_median / 3.0
-        for _sweep in range(2 if len(live) > 1 else 1):
-            for k, w in enumerate(live):
-                cap = capture_default if w.capture is None else w.capture
-                n_hit = enforce_wall(w, self.x, v, self.active, self.mass, self.owned, dt,
-                                     self.t, cap, impulses[len(fixes) + k])
-                contacts[k] = max(contacts[k], n_hit)
+        if live:
+            contacts[:] = enforce_walls(live, self.x, v, self.active, self.mass, self.owned, dt,
+                                        self.t, self.h_median / 3.0, impulses[len(fixes):])
         if fixes or live:
             # one reduction for all; a reaction is the force the material exerts on the body
             totals = self.dmesh.allreduce(np.concatenate([impulses.ravel(), contacts]))
@@ -636,6 +664,14 @@ class Solver:
         bad = _kin.velocity_gradient(x_mid, v, self.cells, self.axisymmetric, self.depth,
                                      self.D, self.W, self._vol_mid, self._trace)
         self._mid_bad = bad
+        if bad >= 0:
+            # a cell inverted within the step: its D is meaningless; the geometry check after
+            # the step stops the run with the cell named
+            self._model_error = None
+            self.dt_prev = dt
+            self.t += dt
+            self.step += 1
+            return
         D = self.D
         if self.options.volumetric != "cell":
             self._volumetric_mean(self._vol_mid, self._trace, self._theta)

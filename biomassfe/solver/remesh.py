@@ -197,7 +197,11 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
         _free_released(old, solver)
         if h is None:
             h = tm.h if tm.h is not None else float(np.median(old.edge_lengths()))
-        new = _mesh_with_retries(old, h, refine, simplify_tol, min_gap * h, smoothing)
+        try:
+            new = _mesh_with_retries(old, h, refine, simplify_tol, min_gap * h, smoothing)
+        except meshes.GeometryError as exc:
+            new = exc  # every rank raises it after the broadcast
+    if comm.rank == 0 and not isinstance(new, meshes.GeometryError):
         from biomassfe.fem.transfer import PointLocator, transfer_cell_state, transfer_nodal
         from constitutive import State
 
@@ -213,8 +217,12 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
         cells_new = {nm: moved.state.fields[nm] for nm in names}
         payload = (new, cells_new, v_new, moved.cell_mass, float(report.mass_before),
                    float(report.mass_after_raw), len(merged["gid"]))
+    elif comm.rank == 0:
+        payload = new
     if comm.size > 1:
         payload = comm.bcast(payload, root=0)
+    if isinstance(payload, meshes.GeometryError):
+        raise payload
     new, cells_new, v_new, mass_new, m_before, m_after, n_before = payload
     from constitutive import State
 
@@ -225,19 +233,9 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
 
 def min_angle(solver) -> float:
     """Smallest interior angle of the active cells over all ranks, degrees."""
-    if solver.n_cells == 0:
-        local = 180.0
-    else:
-        p = solver.x[solver.cells]
-        l2 = np.stack([np.einsum("ij,ij->i", d, d) for d in
-                       (p[:, 1] - p[:, 0], p[:, 2] - p[:, 1], p[:, 0] - p[:, 2])], axis=1)
-        # the smallest angle of a triangle lies opposite its shortest edge (law of cosines)
-        l2.sort(axis=1)
-        a2, b2, c2 = l2[:, 0], l2[:, 1], l2[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cos = (b2 + c2 - a2) / (2.0 * np.sqrt(b2 * c2))
-        cos = np.where(np.isfinite(cos), cos, 1.0)  # a collapsed cell: angle 0
-        local = float(np.degrees(np.arccos(np.clip(cos.max(), -1.0, 1.0))))
+    from biomassfe.fem.kinematics import smallest_angle
+
+    local = float(smallest_angle(solver.x, solver.cells)) if solver.n_cells else 180.0
     return float(solver.dmesh.allreduce(local, "min"))
 
 
@@ -265,7 +263,12 @@ class Remesher:
             third of the meshing time but leaves more cells thinner than ``min_gap``, whose
             removal changes the mass (a collapsing column without the conserving correction:
             0.25 % over 30 remeshes instead of 0.015 %).
+        on_failure: ``"raise"`` a domain that cannot be meshed again (its boundary touches
+            itself, e.g. a free surface folding onto a symmetry line), or ``"skip"``: keep the
+            current mesh, which is still valid, and try again at the next check (recorded in
+            ``failures``). A mesh that then inverts stops the solver as usual.
         reports: one :class:`RemeshReport` per remesh.
+        failures: ``(step, time, message)`` of every skipped remesh.
         seconds: wall-clock seconds spent in this hook (quality checks and remeshes).
     """
 
@@ -279,7 +282,9 @@ class Remesher:
     conserve_mass: bool = True
     min_gap: float = 0.05
     smoothing: int | None = None
+    on_failure: str = "raise"
     reports: list = field(default_factory=list)
+    failures: list = field(default_factory=list)
     seconds: float = 0.0
     _last: int = 0
     _fresh: float = 180.0
@@ -301,8 +306,16 @@ class Remesher:
         h = self.h if self.h is not None else solver.dmesh.trimesh.h
         tol = self.simplify_tol if self.simplify_tol is not None else 0.02 * (
             h if h is not None else solver.h_median)
-        self.reports.append(remesh(solver, h, self.refine, tol, self.conserve_mass,
-                                   self.min_gap, self.smoothing))
+        try:
+            report = remesh(solver, h, self.refine, tol, self.conserve_mass, self.min_gap,
+                            self.smoothing)
+        except meshes.GeometryError as exc:
+            if self.on_failure != "skip":
+                raise
+            self.failures.append((solver.step, solver.t, str(exc)))
+            self._last = solver.step
+            return
+        self.reports.append(report)
         self._last = solver.step
         self._fresh = min_angle(solver)
 

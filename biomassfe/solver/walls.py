@@ -189,6 +189,43 @@ def enforce_wall(wall: RigidWall, x: np.ndarray, v: np.ndarray, active: np.ndarr
                         float(capture), float(wall.mu), bool(wall.no_slip), impulse))
 
 
+@numba.njit(cache=True)
+def _contact_all(x, v, active, mass, owned, geo, no_slip, dt, sweeps, impulse, counts):
+    """Every wall of ``geo`` (rows: p0x, p0y, tx, ty, length, vwx, vwy, capture, mu) in turn,
+    ``sweeps`` times (a node in a corner meets two walls); ``counts[k]`` is the largest number
+    of owned nodes wall k touched in a sweep."""
+    for _ in range(sweeps):
+        for k in range(geo.shape[0]):
+            g = geo[k]
+            n = _contact(x, v, active, mass, owned, g[0], g[1], g[2], g[3], g[4], g[5], g[6],
+                         dt, g[7], g[8], no_slip[k], impulse[k])
+            if n > counts[k]:
+                counts[k] = n
+
+
+def enforce_walls(walls, x: np.ndarray, v: np.ndarray, active: np.ndarray, mass: np.ndarray,
+                  owned: np.ndarray, dt: float, t: float, capture: float,
+                  impulse: np.ndarray) -> np.ndarray:
+    """:func:`enforce_wall` for several walls at once, in one compiled call (twice over when
+    there are several walls). ``impulse``: ``(len(walls), 2)`` accumulators; returns the number
+    of owned nodes each wall touched."""
+    k = len(walls)
+    geo = np.empty((k, 9))
+    flags = np.zeros(k, dtype=np.bool_)
+    for j, w in enumerate(walls):
+        p0, p1 = w.points()
+        seg = p1 - p0
+        length = math.hypot(seg[0], seg[1])
+        vw = w.velocity_at(t + 0.5 * dt)
+        geo[j] = (p0[0], p0[1], seg[0] / length, seg[1] / length, length, vw[0], vw[1],
+                  capture if w.capture is None else w.capture, w.mu)
+        flags[j] = w.no_slip
+    counts = np.zeros(k, dtype=np.int64)
+    _contact_all(x, v, active, mass, owned, geo, flags, float(dt), 2 if k > 1 else 1, impulse,
+                 counts)
+    return counts
+
+
 @dataclass
 class Fix:
     """Prescribed velocity components on the nodes of tagged facets (or a node predicate).
@@ -215,3 +252,66 @@ class Fix:
 
     def values(self, t: float) -> tuple[float | None, float | None]:
         return _value(self.x, t), _value(self.y, t)
+
+
+@dataclass(frozen=True)
+class SideWalls:
+    """Friction of the two flat plates that bound a plane-strain slice out of plane.
+
+    A plane-strain model of a rig of finite depth (the hopper's 0.4 m between steel plates,
+    thesis sec. 4.2.2) leaves out the friction of those plates. Each plate carries the normal
+    stress ``-sigma_zz`` of the material against it and resists the in-plane motion with a
+    Coulomb traction ``tan(phi_s) (-sigma_zz)``, opposite to the velocity. Averaged over the
+    depth ``spacing`` this is a body force of at most ``2 tan(phi_s) (-sigma_zz) / spacing`` per
+    unit volume, applied like a wall's friction in impulse form: it slows a moving node by at
+    most that impulse and holds a node it can stop (stick).
+
+    Attributes:
+        friction_deg: plate friction angle phi_s, deg, in [0, 90).
+        spacing: m, the distance between the plates (the rig's depth L), > 0.
+    """
+
+    friction_deg: float
+    spacing: float
+
+    def __post_init__(self):
+        if not (0.0 <= self.friction_deg < 90.0):
+            raise ValueError(f"SideWalls.friction_deg = {self.friction_deg!r}; allowed: [0, 90)")
+        if not self.spacing > 0.0:
+            raise ValueError(f"SideWalls.spacing = {self.spacing!r}; allowed: (0, inf) m")
+
+    @property
+    def mu(self) -> float:
+        return math.tan(math.radians(self.friction_deg))
+
+
+@numba.njit(cache=True)
+def side_friction_forces(cells, stress, volume, coefficient, out):
+    """``out[a] +=`` a third of each cell's largest side-plate friction force, N per unit depth
+    of the model: ``coefficient * max(-sigma_zz, 0) * volume`` with ``coefficient = 2 tan(phi_s)
+    / spacing`` (``out`` zeroed by the caller)."""
+    for e in range(cells.shape[0]):
+        s = -stress[e, 2, 2]
+        if s <= 0.0:
+            continue
+        share = coefficient * s * volume[e] / 3.0
+        for k in range(3):
+            out[cells[e, k]] += share
+
+
+@numba.njit(cache=True)
+def apply_side_friction(v, budget, inv_mass, dt):
+    """Reduce each node's speed by at most ``dt budget / m`` (Coulomb impulse opposite to the
+    velocity); a node it can stop is stopped. In place."""
+    for a in range(v.shape[0]):
+        dv = dt * budget[a] * inv_mass[a]
+        if dv <= 0.0:
+            continue
+        s = math.sqrt(v[a, 0] * v[a, 0] + v[a, 1] * v[a, 1])
+        if s <= dv:
+            v[a, 0] = 0.0
+            v[a, 1] = 0.0
+        else:
+            k = 1.0 - dv / s
+            v[a, 0] *= k
+            v[a, 1] *= k
