@@ -191,6 +191,21 @@ class MaterialModel:
         fields.update(self._extra_state(n))
         return State(**fields)
 
+    def carried_stress(self, state: State) -> np.ndarray:
+        """The stress that carries load (what a solver's internal forces use), ``(n, 3, 3)``.
+
+        The state's stress, except at points the model marks as out of contact (a boolean
+        ``detached`` state array): grains out of contact carry no load, whatever regularising
+        stress the model keeps there for its own update (the hypoplastic model keeps an
+        isotropic floor ``-p_floor I``, which in the forces would act like a gas pressure and
+        inflate free-falling material without bound)."""
+        det = state.fields.get("detached")
+        if det is None or not det.any():
+            return state.stress
+        out = state.stress.copy()
+        out[det.astype(bool)] = 0.0
+        return out
+
     def bulk_density(self, state: State) -> np.ndarray:
         """Bulk (dry) density rho_p / (1 + e) in kg/m3."""
         return self.params.particle_density / (1.0 + state.void_ratio)

@@ -513,7 +513,7 @@ class Solver:
         # a cell inverted at the mid-step configuration counts too
         self._bad_cell = bad if bad >= 0 else getattr(self, "_mid_bad", -1)
         self._mid_bad = -1
-        stress = self.state.stress
+        stress = self.model.carried_stress(self.state)
         mean = self._mean_own
         _kin.mean_stress(stress, mean)
         b1, b2 = opts.bulk_viscosity

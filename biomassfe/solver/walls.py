@@ -11,7 +11,9 @@ velocity that puts it exactly on the wall at the end of the step,
 
     v_n <- v_wall_n - g / dt          (g: the node's gap at the start of the step)
 
-which is an inward impulse ``m dv_n``; the tangential relative velocity is then reduced by at
+which is an inward impulse ``m dv_n`` (a node already behind the wall is pushed back no faster
+than it moves, so that a small penetration at a wall's end cannot turn into an unbounded kick
+as the step shrinks); the tangential relative velocity is then reduced by at
 most ``tan(phi_w) dv_n`` (Coulomb friction in impulse form: stick if that stops it, else slide
 with the friction impulse opposing the slip), or zeroed for a no-slip wall. Contact is
 unilateral (no tension): a node moving away is left alone. The wall's reaction is the sum of
@@ -141,6 +143,12 @@ def _contact(x, v, active, mass, owned, p0x, p0y, tx, ty, length, vwx, vwy, dt, 
         if gap + dt * vn >= 0.0:
             continue
         vn_new = -gap / dt
+        if gap < 0.0:
+            # already behind the wall (it came round the wall's end, or a remesh left it
+            # there): stop the penetration and push back no faster than the node moves, so
+            # the push cannot grow as the step shrinks (-gap/dt would inject energy without
+            # bound)
+            vn_new = max(vn, min(vn_new, math.sqrt(ux * ux + uy * uy)))
         dvn = vn_new - vn
         vtx, vty = ux - vn * nx, uy - vn * ny
         if no_slip:
