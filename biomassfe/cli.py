@@ -1,4 +1,4 @@
-"""The ``biomassfe`` command: ``element``, ``calibrate`` (and later ``run``, ``diagnose``).
+"""The ``biomassfe`` command: ``element``, ``calibrate``, ``diagnose``, ``run``, ``sweep``, ``wcr``.
 
 Each subcommand lives with the code it drives and adds itself through ``register(subparsers)``;
 this module only assembles them, so ``biomassfe --help`` lists what is installed.
@@ -15,6 +15,7 @@ _SUBCOMMANDS = (
     "biomassfe.lab.cli",
     "biomassfe.calibration.cli",
     "biomassfe.diagnose.cli",
+    "biomassfe.scenarios.cli",
 )
 
 

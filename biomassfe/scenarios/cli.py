@@ -1,0 +1,180 @@
+"""``biomassfe run``, ``biomassfe sweep`` and ``biomassfe wcr``.
+
+Exit codes: 0 done, 1 the simulation failed (summary.json says where and why), 2 invalid
+input (nothing was run; the message names the file, key, value and allowed range), 130
+interrupted (Ctrl-C; the last checkpoint is kept).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "run", help="run a scenario file (hopper discharge, ...)",
+        description="Run a scenario file into an output folder: progress bar, summary.json, "
+        "history.csv, XDMF fields, plots and pictures. Example: biomassfe run "
+        "demos/scenarios/pilot_hopper.toml --out runs/pilot --set hopper.outlet_width=0.04")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file")
+    p.add_argument("--out", type=Path, help="output folder (new or empty, or --resume)")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="TABLE.KEY=VALUE", help="override a key (repeatable), e.g. "
+                   "hopper.outlet_width=0.04 or material.integrator=euler")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last checkpoint")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results already in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--keys", action="store_true",
+                   help="list every scenario key with its default and range, and exit")
+    p.set_defaults(func=_run)
+
+    s = subparsers.add_parser(
+        "sweep", help="run a grid of scenario variants (a sweep file)",
+        description="Run every case of a sweep file (a scenario and the keys to vary) into "
+        "DIR/cases/, then DIR/table.csv and the charts. Under mpirun the cases are spread "
+        "over the ranks (or each case over all ranks: [sweep] parallel = \"each\"). Finished "
+        "cases are skipped on a restart.")
+    s.add_argument("sweep", help="sweep TOML file")
+    s.add_argument("--out", type=Path, required=True, help="output folder")
+    s.add_argument("--overwrite", action="store_true", help="run finished cases again")
+    s.add_argument("--no-progress", action="store_true", help="no progress bars")
+    s.set_defaults(func=_sweep)
+
+    w = subparsers.add_parser(
+        "wcr", help="critical outlet width of a hopper scenario (dichotomy + extrapolation)",
+        description="The critical outlet width W_cr of a hopper scenario by the dichotomy "
+        "method (thesis sec. 3.2.3) and by extrapolating the q_m-W line (sec. 3.4.1).")
+    w.add_argument("scenario", help="hopper scenario TOML file")
+    w.add_argument("--out", type=Path, required=True, help="output folder")
+    w.add_argument("--tol", type=float, default=5e-4, help="half width of the final bracket, "
+                   "m (default %(default)s)")
+    w.add_argument("--low", type=float, default=None, help="first arching guess, m")
+    w.add_argument("--high", type=float, default=None, help="first flowing guess, m")
+    w.add_argument("--widths", default=None, help="comma-separated flowing widths (m) for the "
+                   "extrapolation (default 1.5, 2, 2.5, 3 x W_cr)")
+    w.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="TABLE.KEY=VALUE", help="override a scenario key (repeatable)")
+    w.set_defaults(func=_wcr)
+
+
+def _err(msg: str) -> int:
+    print(f"biomassfe: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _run(args) -> int:
+    from . import config
+    from .config import ScenarioError
+    from .runner import RunFailed, run
+
+    if args.keys:
+        print(config.reference())
+        return 0
+    if not args.scenario or args.out is None:
+        return _err("run needs a SCENARIO file and --out DIR (see biomassfe run --help)")
+    try:
+        if args.resume:
+            extra = [o for o in args.overrides
+                     if o.split(".", 1)[0].strip() not in ("run", "output")]
+            if extra:
+                raise ScenarioError(extra[0].split("=")[0], extra[0], "only run.* and output.* "
+                                    "keys may change when resuming (the rest is the saved "
+                                    "state)", "--resume")
+        sc = config.load(args.scenario, args.overrides)
+        summary = run(sc, args.out, resume=args.resume, overwrite=args.overwrite,
+                      progress=not args.no_progress)
+    except ScenarioError as exc:
+        return _err(str(exc))
+    except RunFailed as exc:
+        print(f"biomassfe: the simulation failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("biomassfe: interrupted", file=sys.stderr)
+        return 130
+    _print_summary(summary, args.out)
+    return 0
+
+
+def _print_summary(s: dict, out) -> None:
+    from mpi4py import MPI
+
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    lines = [f"{s['scenario']}: {s['model']} ({s['params']}), {s['cells']} cells, "
+             f"{s['steps']} steps, {s['wall_s']:.1f} s wall, stopped: {s['stop_reason']}"]
+    q, ref = s.get("q_m_kg_s"), s.get("eq_4_5_kg_s")
+    if q is not None:
+        t0, t1 = s["q_m_window_s"]
+        text = f"  q_m = {q:.3f} kg/s (steady window {t0:.2f}-{t1:.2f} s)"
+        if ref:
+            text += f"; Eq. 4.5: {ref:.3f} kg/s ({100 * (q / ref - 1):+.0f} %)"
+        lines.append(text)
+    lines.append(f"  arching: {'yes' if s.get('arching') else 'no'}; discharged "
+                 f"{s['discharged_kg']:.3g} kg of {s['charge_kg']:.3g} kg; mass balance "
+                 f"{s['mass_balance_error']:.1e}")
+    if s.get("mfi") is not None:
+        lines.append(f"  MFI = {s['mfi']:.2f} ({s['flow_pattern']})")
+    if s.get("heap_angle_deg") is not None:
+        lines.append(f"  residual heap angle {s['heap_angle_deg']:.1f} deg")
+    if s.get("effective_solid_q_m_kg_s") is not None:
+        lines.append(f"  effective solid flux {s['effective_solid_q_m_kg_s']:.3f} kg/s "
+                     f"(moisture {100 * s['moisture_content']:.1f} %)")
+    lines.append(f"  results in {out}/ (summary.json, history.csv, plots/, pictures/, fields/)")
+    print("\n".join(lines))
+
+
+def _sweep(args) -> int:
+    from .config import ScenarioError
+    from .sweep import run_sweep
+
+    try:
+        rows = run_sweep(args.sweep, args.out, progress=not args.no_progress,
+                         overwrite=args.overwrite)
+    except ScenarioError as exc:
+        return _err(str(exc))
+    except KeyboardInterrupt:
+        print("biomassfe: interrupted; run the same command again to continue", file=sys.stderr)
+        return 130
+    if rows:
+        bad = [r for r in rows if r.get("status") != "ok"]
+        print(f"{len(rows) - len(bad)}/{len(rows)} cases done; table: {args.out}/table.csv")
+        if bad:
+            print("failed or not run: " + ", ".join(r["case"] for r in bad))
+            return 1
+    return 0
+
+
+def _wcr(args) -> int:
+    from .config import ScenarioError
+    from .wcr import critical_width
+
+    widths = None
+    if args.widths:
+        try:
+            widths = [float(x) for x in args.widths.split(",") if x.strip()]
+        except ValueError:
+            return _err(f"--widths {args.widths!r}: expected comma-separated widths in m")
+    try:
+        s = critical_width(args.scenario, args.out, tol=args.tol, low=args.low, high=args.high,
+                           widths=widths, overrides=args.overrides)
+    except ScenarioError as exc:
+        return _err(str(exc))
+    except RuntimeError as exc:
+        print(f"biomassfe: wcr: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("biomassfe: interrupted; run the same command again to continue", file=sys.stderr)
+        return 130
+    from mpi4py import MPI
+
+    if MPI.COMM_WORLD.rank == 0:
+        ext = s["w_cr_extrapolated_m"]
+        print(f"W_cr = {1e3 * s['w_cr_m']:.2f} +- {1e3 * s['w_cr_tolerance_m']:.2f} mm "
+              f"(dichotomy)" + ("" if ext is None else f"; {1e3 * ext:.2f} +- "
+                                f"{1e3 * s['w_cr_extrapolated_stderr_m']:.2f} mm (q_m-W "
+                                "line)") + f"; {len(s['runs'])} runs, {s['wall_s']:.0f} s; "
+              f"{args.out}/summary.json")
+    return 0

@@ -1,0 +1,563 @@
+"""Hopper and silo discharge (thesis sec. 2.5, chapters 3, 4 and 6) as a scenario.
+
+What a run does:
+
+1. **Charge.** The rig (:func:`meshes.hopper`: a wedge of half angle mu with a bin, or a flat
+   silo at mu = 90 deg) is filled flat to ``fill_height`` above the hopper tip, or with
+   ``fill_mass`` kg, at a uniform charging density (``initial_density``, ``initial_void_ratio``
+   or the relative packing ``initial_packing`` xi = (e - e_d0)/(e_c0 - e_d0) of sec. 4.3.1;
+   default xi = 0.5, the "relatively loose" e = (e_d0 + e_c0)/2 of sec. 6.4.2). A plane-strain
+   slice of the rig's depth ``axial_length`` is modelled, by default its right half with a
+   symmetry line (sec. 2.5.1, 3.2.3).
+2. **Settle** under gravity with the outlet closed, with local damping, until the material's
+   root-mean-square speed is below ``settle_speed``: from a geostatic stress (vertical
+   stress from the weight above, K0 = 1 - sin phi; the default, which only shortens the
+   settling) or from zero stress with gravity ramped on (sec. 2.5.1: "gravity applied ... until
+   the internal stress reaches equilibrium"). ``docs/hopper.md`` shows that q_m does not
+   depend on which.
+3. **Open** the outlet: remove the gate (``opening = "gate"``, sec. 2.5.1), or slide the
+   hopper plates along their own lines from closed to the outlet width W over
+   ``opening_time`` (``opening = "slide"``, sec. 3.2.3).
+4. **Discharge**: material that has passed the outlet is removed a little below it and its
+   mass booked (the scale of the rig); the mesh is remeshed when cells distort. The run stops
+   at ``discharge_time``, when the outlet has arched (the rate over ``arching_window`` below a
+   tenth of the Eq. 4.5 throughput, sec. 3.3.2), when less than ``stop_when_empty`` of the
+   charge is left, or when the flow has stopped after flowing (a silo's residual heap).
+
+What it measures (sampled every ``record_every`` s): the cumulative mass that has crossed the
+outlet plane m_t(t) (the thesis integrates the flux through the outlet, sec. 2.5.1); the
+outlet's density, vertical velocity and flux profiles (Fig. 2.11b); the total speed at the
+wall and on the centre line at 20 heights of the hopper part for the mass flow index
+MFI = v_w / v_c (sec. 4.3.1); the kinetic energy. :meth:`HopperDischarge.summary` turns them
+into q_m over the automatically found steady window, the arching verdict, the representative
+MFI, the heap angle of a silo, and for moist sets the effective solid flux (Eqs. 6.3-6.4).
+
+Masses are for the whole rig: the model's slice has the rig's depth L, times 2 for a half
+model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import meshes
+from meshes import GeometryError, Wall
+
+from .config import HopperTable, RunTable, Scenario, ScenarioError
+from .material import Material, resolve_material
+
+G = 9.81
+#: heights of the MFI sampling in the hopper part (sec. 4.3.1)
+MFI_HEIGHTS = 20
+#: the gate and the sink: material is removed this many outlet cells below the outlet plane
+SINK_CELLS = 1.5
+#: a sliding opening starts from this fraction of the outlet cell size (a closed hopper cannot
+#: be meshed: its tip would be a zero-width point)
+SLIDE_START = 0.25
+
+_GEOMETRY_KEYS = {"half_angle_deg": "half_angle_deg", "outlet_width": "outlet_width",
+                  "bin_width": "bin_width", "wall_length": "wall_length",
+                  "bin_height": "bin_height", "fill_height": "fill_height",
+                  "fill_mass": "fill_mass", "axial_length": "axial_length", "h": "cell_size",
+                  "refine_outlet": "outlet_refinement", "bulk_density": "initial_density"}
+
+
+def _e0(g: HopperTable, mat: Material, src: str | None) -> tuple[float, str]:
+    """The charging void ratio and how it was given."""
+    rho_p = mat.particle_density
+    if g.initial_density is not None:
+        if g.initial_density >= rho_p:
+            raise ScenarioError("hopper.initial_density", g.initial_density,
+                                f"(0, {rho_p:g}) kg/m3 (below the particle density)", src)
+        e0, how = rho_p / g.initial_density - 1.0, "initial_density"
+    elif g.initial_void_ratio is not None:
+        e0, how = g.initial_void_ratio, "initial_void_ratio"
+    else:
+        if mat.limit_void_ratios is None:
+            key = "hopper.initial_packing" if g.initial_packing is not None else \
+                "hopper.initial_density"
+            raise ScenarioError(key, g.initial_packing, f"initial_density or "
+                                f"initial_void_ratio: {mat.name} has no limit void ratios to "
+                                "define a relative packing", src)
+        ed0, ec0, _ = mat.limit_void_ratios
+        xi = 0.5 if g.initial_packing is None else g.initial_packing
+        e0, how = ed0 + xi * (ec0 - ed0), f"initial_packing xi = {xi:g}"
+    if mat.limit_void_ratios is not None:
+        ed0, _, ei0 = mat.limit_void_ratios
+        if not ed0 * 0.5 < e0 <= ei0:
+            key = {"initial_density": "hopper.initial_density",
+                   "initial_void_ratio": "hopper.initial_void_ratio"}.get(how,
+                                                                          "hopper.initial_packing")
+            value = getattr(g, key.split(".")[1])
+            raise ScenarioError(key, value, f"a charging void ratio in ({ed0 * 0.5:g}, "
+                                f"{ei0:g}] (here e0 = {e0:.4g}; e_i0 = {ei0:g} is the loosest "
+                                f"packing of {mat.set_name})", src)
+    return float(e0), how
+
+
+@dataclass
+class Samples:
+    """What the discharge recorder keeps (numpy-able lists; times from the opening)."""
+
+    t: list = field(default_factory=list)
+    m_out: list = field(default_factory=list)       # kg through the outlet plane (rig)
+    m_sink: list = field(default_factory=list)      # kg removed at the sink (rig)
+    m_inside: list = field(default_factory=list)    # kg still in the model (rig)
+    kinetic_energy: list = field(default_factory=list)  # J (rig)
+    outlet_density: list = field(default_factory=list)  # (n_x,) kg/m3
+    outlet_vy: list = field(default_factory=list)       # (n_x,) m/s
+    v_wall: list = field(default_factory=list)          # (n_z,) m/s
+    v_centre: list = field(default_factory=list)        # (n_z,) m/s
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {}
+        for k, v in self.__dict__.items():
+            out[k] = np.asarray(v, dtype=float)
+        return out
+
+    @classmethod
+    def from_arrays(cls, data) -> Samples:
+        s = cls()
+        for k in s.__dict__:
+            if k in data:
+                arr = np.asarray(data[k])
+                setattr(s, k, [row for row in arr] if arr.ndim > 1 else arr.tolist())
+        return s
+
+    def truncate(self, t_max: float) -> None:
+        keep = sum(1 for t in self.t if t <= t_max + 1e-12)
+        for k in self.__dict__:
+            setattr(self, k, list(getattr(self, k))[:keep])
+
+
+class HopperDischarge:
+    """One hopper or silo discharge, built from a validated :class:`Scenario`.
+
+    Construction checks everything that can be checked without running (material, charging
+    density, geometry); :meth:`make_solver` builds the solver, :meth:`phases` lists the stages.
+    """
+
+    kind = "hopper"
+
+    def __init__(self, sc: Scenario):
+        if sc.kind != "hopper":
+            raise ValueError(f"HopperDischarge needs a [hopper] scenario, not {sc.kind!r}")
+        self.sc = sc
+        src = sc.source or None
+        self.g: HopperTable = sc.geometry
+        self.run_opts: RunTable = sc.run
+        self.material = resolve_material(sc)
+        g = self.g
+        self.e0, self.e0_from = _e0(g, self.material, src)
+        self.rho0 = self.material.particle_density / (1.0 + self.e0)
+        self.factor = 2.0 if g.half else 1.0  # model slice -> rig
+        self.W = g.outlet_width
+        h_out = g.cell_size * g.outlet_refinement
+        self.h_out = h_out
+        w_mesh = self.W
+        if g.opening == "slide":
+            w_mesh = min(self.W, SLIDE_START * h_out)
+        try:
+            self.mesh = meshes.hopper(
+                g.half_angle_deg, w_mesh, bin_width=g.bin_width, wall_length=g.wall_length,
+                bin_height=g.bin_height, fill_height=g.fill_height, fill_mass=g.fill_mass,
+                bulk_density=self.rho0, axial_length=g.axial_length, h=g.cell_size,
+                refine_outlet=g.outlet_refinement,
+                refine_radius=max(2.0 * self.W, 5.0 * g.cell_size), half=g.half)
+        except GeometryError as exc:
+            raise ScenarioError(f"hopper.{_GEOMETRY_KEYS.get(exc.argument, exc.argument)}",
+                                exc.value, exc.allowed, src) from None
+        p = self.mesh.params
+        mu = g.half_angle_deg
+        self.mu = mu
+        self.tan_mu = math.inf if mu == 90.0 else math.tan(math.radians(mu))
+        #: final outlet plane height above the tip, bin bottom, fill height
+        self.y_outlet = 0.5 * self.W / self.tan_mu if mu < 90.0 else p["outlet_height"]
+        self.y_start = p["outlet_height"]
+        self.y_bin = p["bin_bottom"]
+        self.fill_height = p["fill_height"]
+        self.y_sink = min(self.y_outlet, self.y_start) - SINK_CELLS * h_out
+        self.charge_kg = self.factor * self.rho0 * g.axial_length * p["area"]
+        self.reference = self.reference_rate()
+        self.samples = Samples()
+        self.t_open: float | None = None
+        self._n_x = int(max(3, min(10, round(0.5 * self.W / (0.5 * h_out)))))
+        self._z_edges = np.linspace(0.0, 1.0, MFI_HEIGHTS + 1)
+
+    # ------------------------------------------------------------------ references
+    def reference_rate(self) -> float | None:
+        """The throughput of Eq. 4.5 for this rig and material (kg/s, whole rig), or None where
+        it does not apply (no friction angle, W or L within 2.5 d50, a flat silo)."""
+        from .design import throughput
+
+        mat = self.material
+        if mat.friction_deg is None or self.mu >= 90.0:
+            return None
+        try:
+            return float(throughput(self.W, L=self.g.axial_length, mu_deg=self.mu,
+                                    phi_c_deg=mat.friction_deg, rho_p=mat.particle_density,
+                                    d50=mat.d50))
+        except ValueError:
+            return None
+
+    def arching_reference(self) -> float:
+        """The flowing rate against which 'arched' is judged (kg/s): Eq. 4.5 where it applies,
+        else the plane Beverloo-type scale rho_b sqrt(g) W^1.5 L."""
+        if self.reference is not None:
+            return self.reference
+        return self.rho0 * math.sqrt(G) * self.W ** 1.5 * self.g.axial_length
+
+    # ------------------------------------------------------------------ the solver
+    def initial_stress(self):
+        """Geostatic stress of the flat fill at the charging density (tension positive)."""
+        phi = self.material.friction_deg or 30.0
+        k0 = 1.0 - math.sin(math.radians(phi))
+        rho, top = self.rho0, self.fill_height
+
+        def stress(c):
+            sv = rho * G * np.maximum(top - c[:, 1], 0.0) + 10.0
+            s = np.zeros((len(c), 3, 3))
+            s[:, 0, 0], s[:, 1, 1], s[:, 2, 2] = -k0 * sv, -sv, -k0 * sv
+            return s
+
+        return stress
+
+    def walls(self, t_open: float | None = None):
+        """Rigid walls and fixes (the gate open from ``t_open`` on, if given)."""
+        from biomassfe.solver import Fix, RigidWall
+
+        g = self.g
+        mw = self.mesh.walls
+        no_slip = g.wall_contact == "no_slip"
+        phi = 0.0 if no_slip else g.wall_friction_deg
+        sides = ["right"] + ([] if g.half else ["left"])
+        walls = []
+        slide = g.opening == "slide"
+        for side in sides:
+            velocity = self._slide_velocity(side) if slide else (0.0, 0.0)
+            walls.append(RigidWall(mw[f"wall_{side}"], name=f"wall_{side}", friction_deg=phi,
+                                   no_slip=no_slip, velocity=velocity, t0=0.0))
+            if f"bin_{side}" in mw:
+                walls.append(RigidWall(mw[f"bin_{side}"], name=f"bin_{side}",
+                                       friction_deg=phi, no_slip=no_slip))
+        walls.append(RigidWall(mw["gate"], name="gate", open_at=t_open))
+        fixes = []
+        if g.half:
+            top = self.mesh.params["bin_top"] + 1.0
+            # nodes that reach the symmetry line from the free surface stay on its side too
+            walls.append(RigidWall(Wall((0.0, top), (0.0, self.y_sink - 1.0)),
+                                   name="symmetry_wall"))
+            fixes.append(Fix(("symmetry",), x=0.0, name="symmetry"))
+        return walls, fixes
+
+    def _slide_velocity(self, side: str):
+        """A plate sliding along its own line (up and out) from the meshed start width to W
+        over ``opening_time``, starting when the gate opens."""
+        w0 = self.mesh.params["outlet_width"]
+        travel = 0.5 * (self.W - w0) / math.sin(math.radians(self.mu))
+        if travel <= 0.0:
+            return (0.0, 0.0)
+        sx = math.sin(math.radians(self.mu)) * (1.0 if side == "right" else -1.0)
+        sy = math.cos(math.radians(self.mu))
+        duration = max(self.g.opening_time, 1e-9)
+        speed = travel / duration
+        owner = self
+
+        def velocity(t):
+            t0 = owner.t_open
+            if t0 is None or t < t0 or t > t0 + duration:
+                return (0.0, 0.0)
+            return (speed * sx, speed * sy)
+
+        return velocity
+
+    def solver_kwargs(self, t_open: float | None = None, failure_path=None) -> dict:
+        from biomassfe.solver import SinkLine
+        from biomassfe.solver.explicit import SolverOptions
+        from biomassfe.solver.walls import SideWalls
+
+        walls, fixes = self.walls(t_open)
+        side = None
+        if self.g.side_wall_friction_deg > 0.0:
+            side = SideWalls(self.g.side_wall_friction_deg, self.g.axial_length)
+        opts = SolverOptions(safety=self.run_opts.time_step_safety, depth=self.g.axial_length,
+                             distortion=self.run_opts.step_distortion,
+                             failure_path=None if failure_path is None else str(failure_path),
+                             record_every=10 ** 9)
+        return {"walls": walls, "fixes": fixes, "sinks": [SinkLine((0.0, self.y_sink))],
+                "options": opts, "side_walls": side}
+
+    def make_solver(self, failure_path=None, comm=None):
+        from biomassfe.solver import Solver
+
+        unstressed = self.run_opts.settle_start == "unstressed"
+        stress = 0.0 if unstressed else self.initial_stress()
+        gravity = (0.0, 0.0) if unstressed else (0.0, -G)
+        return Solver(self.mesh, self.material.model, stress=stress, void_ratio=self.e0,
+                      gravity=gravity, comm=comm, **self.solver_kwargs(None, failure_path))
+
+    def phases(self):
+        """``[(name, Stage)]``: settle, then discharge (the gate released)."""
+        from biomassfe.solver import KineticEnergyStop, Stage
+
+        r = self.run_opts
+        unstressed = r.settle_start == "unstressed"
+        ramp = 0.2 if unstressed else 0.0
+        # settled: rms speed below settle_speed, i.e. KE below M v^2 / 2 (M of the slice)
+        m_slice = self.charge_kg / (self.factor * 1.0)
+        settle = Stage("settle", r.settle_time, damping=r.settle_damping,
+                       gravity=(0.0, -G), gravity_ramp=ramp,
+                       stop=KineticEnergyStop(0.0, min_time=max(0.1, 1.5 * ramp),
+                                              floor=0.5 * m_slice * r.settle_speed ** 2))
+        discharge = Stage("discharge", r.discharge_time, release=("gate",))
+        return [("settle", settle), ("discharge", discharge)]
+
+    def on_open(self, solver) -> None:
+        """Called when the discharge phase starts (the outlet opens)."""
+        self.t_open = solver.t
+        self._m0 = self.factor * solver.total_mass()
+
+    # ------------------------------------------------------------------ sampling
+    def sample(self, solver) -> None:
+        """Record one row of :class:`Samples` (collective)."""
+        s = self.samples
+        t = solver.t - self.t_open
+        f = self.factor
+        c = solver.centroid
+        below = c[:, 1] < self.y_outlet
+        local = np.array([float(solver.cell_mass[below].sum()), float(solver.cell_mass.sum())])
+        band = np.abs(c[:, 1] - self.y_outlet) <= 0.5 * self.h_out
+        xb = np.abs(c[band, 0])
+        k = np.clip((xb / (0.5 * self.W) * self._n_x).astype(int), 0, self._n_x - 1)
+        in_w = xb <= 0.5 * self.W
+        vy = solver.v[solver.cells[band]].mean(axis=1)[:, 1]
+        area = np.abs(solver.area[band])
+        rho = solver.density()[band]
+        prof = np.zeros((3, self._n_x))
+        np.add.at(prof[0], k[in_w], area[in_w])
+        np.add.at(prof[1], k[in_w], (area * rho)[in_w])
+        np.add.at(prof[2], k[in_w], (area * vy)[in_w])
+        vw, vc = self._speeds(solver)
+        red = solver.dmesh.allreduce(np.concatenate([local, prof.ravel(), vw.ravel(),
+                                                     vc.ravel()]))
+        m_below, m_in = red[0], red[1]
+        prof = red[2:2 + 3 * self._n_x].reshape(3, self._n_x)
+        nz = MFI_HEIGHTS
+        vw = red[2 + 3 * self._n_x:2 + 3 * self._n_x + 2 * nz].reshape(2, nz)
+        vc = red[2 + 3 * self._n_x + 2 * nz:].reshape(2, nz)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dens = np.where(prof[0] > 0, prof[1] / prof[0], np.nan)
+            vyb = np.where(prof[0] > 0, prof[2] / prof[0], np.nan)
+            v_w = np.where(vw[0] > 0, vw[1] / vw[0], np.nan)
+            v_c = np.where(vc[0] > 0, vc[1] / vc[0], np.nan)
+        s.t.append(t)
+        s.m_sink.append(f * solver.discharged)
+        s.m_out.append(f * (solver.discharged + m_below))
+        s.m_inside.append(f * m_in)
+        s.kinetic_energy.append(f * solver.kinetic_energy())
+        s.outlet_density.append(dens)
+        s.outlet_vy.append(vyb)
+        s.v_wall.append(v_w)
+        s.v_centre.append(v_c)
+
+    def _speeds(self, solver) -> tuple[np.ndarray, np.ndarray]:
+        """(count, sum of speed) per height bin at the wall and on the centre line (this
+        rank's owned active nodes), the hopper part only."""
+        nz = MFI_HEIGHTS
+        out_w, out_c = np.zeros((2, nz)), np.zeros((2, nz))
+        if self.y_bin <= self.y_outlet:
+            return out_w, out_c
+        sel = solver.active & solver.owned
+        x, v = solver.x[sel], solver.v[sel]
+        z = (x[:, 1] - self.y_outlet) / (self.y_bin - self.y_outlet)
+        inside = (z >= 0.0) & (z < 1.0)
+        band = 0.5 * self.g.cell_size
+        speed = np.hypot(v[:, 0], v[:, 1])
+        iz = np.clip((z * nz).astype(int), 0, nz - 1)
+        ax = np.abs(x[:, 0])
+        centre = inside & (ax <= band)
+        # distance to the wall line |x| = W/2 + (y - y_outlet) tan(mu), inward
+        d_wall = (0.5 * self.W + (x[:, 1] - self.y_outlet) * self.tan_mu - ax) / math.sqrt(
+            1.0 + self.tan_mu ** 2)
+        wall = inside & (d_wall <= band)
+        for mask, out in ((wall, out_w), (centre, out_c)):
+            np.add.at(out[0], iz[mask], 1.0)
+            np.add.at(out[1], iz[mask], speed[mask])
+        return out_w, out_c
+
+    # ------------------------------------------------------------------ stop rules
+    def should_stop(self) -> str | None:
+        """A reason to end the discharge now, or None."""
+        from .metrics import flow_has_stopped
+
+        s, r = self.samples, self.run_opts
+        if len(s.t) < 3:
+            return None
+        t = np.asarray(s.t)
+        m = np.asarray(s.m_out)
+        left = s.m_inside[-1]
+        if r.stop_when_empty > 0.0 and left < r.stop_when_empty * self._m0:
+            return "empty"
+        w = r.arching_window
+        if t[-1] < 1.5 * w:
+            return None
+        ref = self.arching_reference()
+        if r.stop_on_arching and m[-1] < 0.5 * self._m0 and \
+                flow_has_stopped(t, m, window=w, rate=ref / 10.0):
+            return "arching" if m[-1] < 0.1 * self._m0 else "stopped"
+        if r.stop_when_stopped and m[-1] > 0.05 * self._m0 and \
+                flow_has_stopped(t, m, window=w, rate=0.01 * ref):
+            return "stopped"
+        if r.stop_when_decided and t[-1] >= 2.0 * w and \
+                not flow_has_stopped(t, m, window=w, rate=ref / 10.0):
+            return "flowing"
+        return None
+
+    # ------------------------------------------------------------------ results
+    def summary(self, solver, stop_reason: str) -> tuple[dict, dict]:
+        """``(summary, extras)``: the numbers of ``summary.json`` and the arrays behind the
+        plots."""
+        from . import metrics
+
+        s = self.samples.arrays()
+        t, m = s["t"], s["m_out"]
+        ref = self.reference
+        arch_ref = self.arching_reference()
+        w = self.run_opts.arching_window
+        if stop_reason == "arching":
+            # the rate after the start-up spill: the last window, the thesis's "almost zero"
+            sel = t >= t[-1] - w
+            q, m0 = np.polyfit(t[sel], m[sel], 1)
+            rates = np.diff(m[sel]) / np.diff(t[sel])
+            win = metrics.SteadyFlow(t0=float(t[sel][0]), t1=float(t[-1]), q=float(q),
+                                     q_std=float(rates.std()), r2=float("nan"),
+                                     n=int(sel.sum()), m0=float(m0 + q * t[sel][0]))
+        else:
+            win = metrics.steady_window(t, m, min_duration=min(w, 0.5 * float(t[-1])))
+        arching = stop_reason == "arching" or bool(metrics.is_arching(win.q, arch_ref))
+        out = {
+            "q_m_kg_s": win.q,
+            "q_m_window_s": [win.t0, win.t1],
+            "q_m_std_kg_s": win.q_std,
+            "arching": arching,
+            "arching_reference_kg_s": arch_ref,
+            "eq_4_5_kg_s": ref,
+            "q_m_over_eq_4_5": None if ref is None else win.q / ref,
+            "stop_reason": stop_reason,
+            "discharged_kg": float(s["m_sink"][-1]),
+            "discharged_through_outlet_kg": float(m[-1]),
+            "charge_kg": self.charge_kg,
+            "initial_void_ratio": self.e0,
+            "initial_density_kg_m3": self.rho0,
+            "initial_density_from": self.e0_from,
+            "fill_height_m": self.fill_height,
+            "mass_after_settling_kg": self._m0,
+            "mass_balance_error": (s["m_inside"][-1] + s["m_sink"][-1] - self._m0) / self._m0,
+            "discharge_time_s": float(t[-1]),
+        }
+        stages = metrics.flow_stages(t, m) if not arching else [win]
+        out["q_m_stages_kg_s"] = [st.q for st in stages]
+        extras = {"window": win, "stages": stages}
+        prof = metrics.outlet_profiles(t, self._x_bins(), s["outlet_density"], s["outlet_vy"],
+                                       window=(win.t0, win.t1))
+        extras["profiles"] = prof
+        out["outlet_profile"] = {k: np.asarray(v).tolist() for k, v in prof.items()
+                                 if k in ("x", "density", "speed", "flux")}
+        if self.y_bin > self.y_outlet and not arching:
+            mmap = metrics.mass_flow_index_map(t, self._z_centres(), s["v_wall"],
+                                               s["v_centre"])
+            mfi = metrics.representative_mfi(mmap)
+            extras["mfi_map"] = mmap
+            out["mfi"] = None if not np.isfinite(mfi) else float(mfi)
+            out["flow_pattern"] = None if out["mfi"] is None else metrics.flow_pattern(mfi)
+        else:
+            out["mfi"] = None
+            out["flow_pattern"] = None
+            out["mfi_note"] = ("no hopper part (flat silo)" if self.y_bin <= self.y_outlet
+                               else "arched: no flow to index")
+        if self.mu >= 90.0 and stop_reason == "stopped":
+            out["heap_angle_deg"] = self.heap_angle(solver)
+        mc = self.material.moisture_content
+        if mc is not None:
+            out["moisture_content"] = mc
+            out["effective_solid_q_m_kg_s"] = float(metrics.effective_solid_mass(win.q, mc))
+        return out, extras
+
+    def heap_angle(self, solver) -> float | None:
+        """Slope of the residual heap's free surface in a silo (deg from horizontal), from the
+        boundary nodes on the free surface between the outlet edge and the wall."""
+        from . import metrics
+
+        tm = solver.dmesh.trimesh
+        x = solver.dmesh.gather_nodes(solver.x)
+        if solver.comm.rank != 0:
+            return None
+        free = tm.names.get("free_surface")
+        if free is None:
+            return None
+        nodes = np.unique(tm.facets[tm.facet_tags == free])
+        pts = x[nodes]
+        lo, hi = 0.5 * self.W + 2 * self.h_out, 0.5 * self.g.bin_width - 2 * self.g.cell_size
+        sel = (np.abs(pts[:, 0]) >= lo) & (np.abs(pts[:, 0]) <= hi)
+        if sel.sum() < 3:
+            return None
+        return float(metrics.heap_angle(np.abs(pts[sel, 0]), pts[sel, 1], x_min=lo, x_max=hi))
+
+    def _x_bins(self) -> np.ndarray:
+        return (np.arange(self._n_x) + 0.5) * 0.5 * self.W / self._n_x
+
+    def _z_centres(self) -> np.ndarray:
+        return 0.5 * (self._z_edges[1:] + self._z_edges[:-1])
+
+    def wall_segments(self, solver) -> list:
+        """Current wall segments (for pictures), mirrored for a half model."""
+        segs = []
+        for w in solver.walls:
+            if w.name in ("gate", "symmetry_wall"):
+                continue
+            p0, p1 = w.points()
+            segs.append((tuple(p0), tuple(p1)))
+        return segs
+
+    # ------------------------------------------------------------------ reporting
+    #: history.csv columns (sample name -> header)
+    history_columns = {"t": "t_s", "m_out": "m_t_kg", "m_sink": "discharged_at_sink_kg",
+                       "m_inside": "mass_in_rig_kg", "kinetic_energy": "kinetic_energy_J"}
+
+    @staticmethod
+    def rms_speed(solver) -> float:
+        m = solver.total_mass()
+        return math.sqrt(2.0 * solver.kinetic_energy() / m) if m > 0 else 0.0
+
+    def progress_figures(self, solver) -> dict:
+        s = self.samples
+        m = s.m_out[-1] if s.m_out else 0.0
+        return {"m_t": f"{m:.3g} kg", "cells": solver.n_cells}
+
+    def plot(self, folder, extras: dict, summary: dict) -> list:
+        """The matplotlib plots of a finished run: m_t(t) with the steady window, the outlet
+        profiles, the MFI map."""
+        from pathlib import Path
+
+        from . import plots
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        s = self.samples.arrays()
+        name = self.sc.name or "hopper"
+        g = self.g
+        label = (f"mu = {g.half_angle_deg:g} deg, W = {1e3 * g.outlet_width:g} mm, "
+                 f"phi_w = {g.wall_friction_deg:g} deg, {self.material.set_name}")
+        out = [plots.plot_discharge(s["t"], s["m_out"], folder / "discharge.png",
+                                    window=extras["window"], stages=extras.get("stages"),
+                                    reference_rate=self.reference, label=label,
+                                    title=f"{name}: discharged mass")]
+        out.append(plots.plot_outlet_profiles(extras["profiles"], folder / "outlet_profiles.png",
+                                              title=f"{name}: outlet profiles, steady window"))
+        if "mfi_map" in extras:
+            out.append(plots.plot_mfi_map(extras["mfi_map"], folder / "mfi_map.png",
+                                          title=f"{name}: mass flow index"))
+        return out

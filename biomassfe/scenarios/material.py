@@ -1,0 +1,114 @@
+"""The ``[material]`` table resolved: a constitutive model with its parameters and attributes.
+
+Shared by every scenario. The numbers a scenario needs besides the model itself -- particle
+density, the critical (or only) friction angle for the throughput Eq. 4.5, the limit void
+ratios for a relative packing, the moisture content for the effective solid flux
+(Eqs. 6.3-6.4) -- are read here from the model's parameters once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import constitutive
+from constitutive.base import ParameterError
+from constitutive.parametersets import ParameterSet, resolve
+
+from .config import MaterialTable, Scenario, ScenarioError
+
+
+@dataclass(frozen=True)
+class Material:
+    """A resolved material.
+
+    Attributes:
+        model: the constitutive plugin (``constitutive.get``).
+        name: the plugin name; ``set_name``: the parameter set's name; ``source``: where the set
+            comes from (a thesis table, or a file).
+        particle_density: kg/m^3.
+        friction_deg: the friction angle that sets the flowing resistance: ``phi_c``
+            (hypoplastic), ``phi`` (Mohr-Coulomb), ``atan(mu_s)`` (DP-mu(I)); None if the model
+            has none.
+        limit_void_ratios: ``(e_d0, e_c0, e_i0)`` where the model has them (hypoplastic).
+        moisture_content: fraction, or None.
+        d50: m, median particle size (Eq. 4.5).
+    """
+
+    model: Any
+    name: str
+    set_name: str
+    source: str
+    particle_density: float
+    friction_deg: float | None
+    limit_void_ratios: tuple[float, float, float] | None
+    moisture_content: float | None
+    d50: float
+
+    def parameters(self) -> dict:
+        """The resolved parameters as plain values (for summary.json)."""
+        out = {}
+        for f in dataclasses.fields(self.model.params):
+            v = getattr(self.model.params, f.name)
+            out[f.name] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
+        return out
+
+
+def _friction(params) -> float | None:
+    for name in ("phi_c", "phi"):
+        v = getattr(params, name, None)
+        if v is not None:
+            return float(v)
+    mu_s = getattr(params, "mu_s", None)
+    return None if mu_s is None else math.degrees(math.atan(float(mu_s)))
+
+
+def resolve_material(sc: Scenario) -> Material:
+    """Build the model of ``sc.material``; every failure is a :class:`ScenarioError` naming
+    the key of ``[material]`` that caused it."""
+    tab: MaterialTable = sc.material
+    src = sc.source or None
+    if tab.model not in constitutive.available():
+        raise ScenarioError("material.model", tab.model,
+                            "one of " + ", ".join(constitutive.available()), src)
+    try:
+        params, ps = resolve(tab.params, tab.model, base=sc.folder)
+    except (KeyError, FileNotFoundError) as exc:
+        raise ScenarioError("material.params", tab.params,
+                            f"a named set of {tab.model} or an existing [[set]] TOML file "
+                            f"({exc.args[0] if exc.args else exc})", src) from None
+    except ParameterError as exc:
+        raise ScenarioError(f"material.params ({exc.field})", exc.value, exc.allowed,
+                            src) from None
+    except (ValueError, OSError) as exc:
+        raise ScenarioError("material.params", tab.params, str(exc), src) from None
+    overrides = dict(tab.overrides)
+    known = {f.name: f for f in dataclasses.fields(type(params))}
+    for k, v in overrides.items():
+        if k not in known:
+            raise ScenarioError(f"material.{k}", v, f"a parameter of {tab.model}: "
+                                + ", ".join(known) + " (or a key of [material]: "
+                                + ", ".join(MaterialTable.OWN) + ")", src)
+    try:
+        params = dataclasses.replace(params, **overrides)
+        model = constitutive.get(tab.model, params)
+    except ParameterError as exc:
+        key = f"material.{exc.field}" if exc.field in overrides else \
+            f"material.params ({exc.field})"
+        raise ScenarioError(key, exc.value, exc.allowed, src) from None
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError("material", overrides, str(exc), src) from None
+    limits = None
+    if all(hasattr(params, k) for k in ("e_d0", "e_c0", "e_i0")):
+        limits = (float(params.e_d0), float(params.e_c0), float(params.e_i0))
+    mc = tab.moisture_content if tab.moisture_content is not None else ps.moisture_content
+    return Material(model=model, name=tab.model, set_name=ps.name, source=_source(ps),
+                    particle_density=float(params.particle_density),
+                    friction_deg=_friction(params), limit_void_ratios=limits,
+                    moisture_content=mc, d50=float(tab.d50))
+
+
+def _source(ps: ParameterSet) -> str:
+    return ps.source if ps.source else ps.file

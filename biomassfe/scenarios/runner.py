@@ -1,0 +1,337 @@
+"""Run a scenario into a folder: ``biomassfe run SCENARIO.toml --out DIR``.
+
+The folder (``DIR``) receives, as the run goes:
+
+* ``scenario.toml``: the resolved scenario (every key, defaults included),
+* ``checkpoint.npz`` every ``run.checkpoint_every`` s of simulated time and at the end of
+  settling, with ``samples.npz`` (what the recorder measured) and ``state.json`` (the phase);
+  ``biomassfe run SCENARIO.toml --out DIR --resume`` continues from there,
+* ``fields/fields_NNNNN.xdmf`` (ParaView) every ``run.fields_every`` s,
+* at the end: ``summary.json``, ``history.csv`` (t, m_t, ...), ``plots/*.png`` (matplotlib) and
+  ``pictures/*.png`` plus an animation (pyvista, off-screen).
+
+A run that fails (an unstable step, an inverted cell, a material update that diverged) or is
+interrupted (Ctrl-C) keeps everything written so far, writes ``summary.json`` with
+``"status": "failed"`` (or ``"interrupted"``), the error with its step, time and place, and
+*no* results: no rate, no verdict, no plot is built on a run that did not finish. It prints
+how to resume from the last checkpoint. An existing results folder is never overwritten
+unless ``overwrite`` is asked for.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import config
+from .config import Scenario, ScenarioError
+from .progress import Progress
+
+#: files a run writes (an ``--overwrite`` removes only these)
+OUTPUTS = ("scenario.toml", "summary.json", "history.csv", "checkpoint.npz", "samples.npz",
+           "state.json", "last_good.npz", "fields", "plots", "pictures")
+
+
+class RunFailed(RuntimeError):
+    """The simulation failed; ``summary`` is what summary.json says."""
+
+    def __init__(self, message: str, summary: dict):
+        super().__init__(message)
+        self.summary = summary
+
+
+def experiment(sc: Scenario):
+    """The experiment object of a scenario's kind."""
+    if sc.kind == "hopper":
+        from .hopper import HopperDischarge
+
+        return HopperDischarge(sc)
+    raise ScenarioError("geometry", sc.kind, "a scenario kind this version runs: hopper",
+                        sc.source or None)
+
+
+def prepare_folder(out: Path, *, resume: bool, overwrite: bool, comm=None) -> None:
+    """Check (and on rank 0 create) the run folder; refuse to clobber results."""
+    rank = 0 if comm is None else comm.rank
+    if out.exists() and not out.is_dir():
+        raise ScenarioError("--out", str(out), "a folder (this is an existing file)")
+    if resume:
+        if not (out / "checkpoint.npz").is_file() or not (out / "state.json").is_file():
+            raise ScenarioError("--resume", str(out), "a run folder with checkpoint.npz and "
+                                "state.json (none here: start without --resume)")
+        return
+    if out.is_dir() and any(out.iterdir()):
+        ours = [p for p in out.iterdir() if p.name in OUTPUTS]
+        if ours and not overwrite:
+            raise ScenarioError("--out", str(out), "an empty or new folder: it holds results "
+                                f"({', '.join(sorted(p.name for p in ours))}); use --resume "
+                                "to continue, --overwrite to replace them, or another --out")
+        if rank == 0:
+            for p in ours:
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+    if rank == 0:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            probe = out / ".write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as exc:
+            raise ScenarioError("--out", str(out), f"a writable folder ({exc.strerror})") \
+                from None
+    if comm is not None and comm.size > 1:
+        comm.barrier()
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON: {type(o).__name__}")
+
+
+def write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(json.dumps(data, indent=2, default=_json_default, allow_nan=False) + "\n")
+    tmp.replace(path)
+
+
+def _finite(obj):
+    """Replace non-finite floats by None (JSON has no NaN; a missing number is None)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _finite(obj.tolist())
+    if isinstance(obj, np.floating):
+        return _finite(float(obj))
+    return obj
+
+
+def write_history(path: Path, samples: dict[str, np.ndarray], columns: dict[str, str]) -> None:
+    """The scalar time series as CSV (``columns``: sample name -> CSV header)."""
+    names = [k for k in columns if k in samples and samples[k].ndim == 1]
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([columns[k] for k in names])
+        for row in zip(*(samples[k] for k in names), strict=True):
+            w.writerow([f"{v:.9g}" for v in row])
+
+
+class _Checkpointer:
+    def __init__(self, out: Path, exp, every: float):
+        self.out = out
+        self.exp = exp
+        self.every = every
+        self.next = None
+
+    def due(self, t: float) -> bool:
+        return self.every > 0 and self.next is not None and t >= self.next
+
+    def save(self, solver, phase: str, phase_t0: float) -> None:
+        from biomassfe.solver.checkpoint import save_checkpoint
+
+        save_checkpoint(solver, self.out / "checkpoint.npz")
+        if solver.comm.rank == 0:
+            np.savez_compressed(self.out / "samples.part.npz", **self.exp.samples.arrays())
+            (self.out / "samples.part.npz").replace(self.out / "samples.npz")
+            write_json(self.out / "state.json", {
+                "phase": phase, "phase_t0": phase_t0, "time": solver.t,
+                "t_open": self.exp.t_open, "m0": getattr(self.exp, "_m0", None),
+                "remeshes": solver.remeshes})
+        self.next = solver.t + self.every if self.every > 0 else None
+
+
+def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool = False,
+        progress: bool | None = None, comm=None, quiet: bool = False) -> dict:
+    """Run ``sc`` into ``out`` and return ``summary.json``'s content.
+
+    Raises :class:`ScenarioError` for bad input (before anything runs), :class:`RunFailed`
+    when the simulation failed (summary.json then says so), and ``KeyboardInterrupt`` after
+    saving a checkpoint on Ctrl-C.
+    """
+    from biomassfe.solver import SolverError
+    from biomassfe.solver.checkpoint import restart
+    from biomassfe.solver.output import FieldWriter
+    from biomassfe.solver.remesh import Remesher
+
+    if comm is None:
+        from mpi4py import MPI
+
+        comm = MPI.COMM_WORLD
+    out = Path(out)
+    exp = experiment(sc)  # validates material and geometry before any folder is touched
+    prepare_folder(out, resume=resume, overwrite=overwrite, comm=comm)
+    rank0 = comm.rank == 0
+    r = sc.run
+    show = r.progress if progress is None else progress
+    say = (lambda *a: None) if quiet or not rank0 else (
+        lambda *a: print(*a, file=sys.stderr, flush=True))
+    if rank0 and not resume:
+        header = (f"resolved scenario of {sc.source or '(no file)'}; every key with its value "
+                  "(defaults included)")
+        (out / "scenario.toml").write_text(config.dump(sc, header))
+    failure = out / "last_good.npz"
+    phases = exp.phases()
+    start_phase, phase_t0 = 0, None
+    wall0 = time.perf_counter()
+    if resume:
+        state = json.loads((out / "state.json").read_text())
+        names = [n for n, _ in phases]
+        start_phase = names.index(state["phase"])
+        exp.t_open = state["t_open"]
+        if state.get("m0") is not None:
+            exp._m0 = state["m0"]
+        solver = restart(out / "checkpoint.npz", exp.material.model, comm=comm,
+                         **exp.solver_kwargs(exp.t_open, failure))
+        if exp.t_open is not None:
+            with np.load(out / "samples.npz") as data:
+                exp.samples = type(exp.samples).from_arrays(data)
+            exp.samples.truncate(solver.t - exp.t_open)
+        phase_t0 = state["phase_t0"]
+        say(f"resuming {sc.name or 'run'} at t = {solver.t:.4g} s ({state['phase']})")
+    else:
+        solver = exp.make_solver(failure, comm=comm)
+    cells0 = int(solver.dmesh.allreduce(solver.n_cells))
+    remesher = Remesher(min_angle_deg=r.remesh_min_angle_deg,
+                        check_every=max(1, r.remesh_check_every), on_failure="skip")
+    fields = FieldWriter(out / "fields", r.fields_every) if r.fields_every > 0 else None
+    ckpt = _Checkpointer(out, exp, r.checkpoint_every)
+    stop_reason = "time"
+    main = phases[-1][0]
+    try:
+        for k in range(start_phase, len(phases)):
+            name, stage = phases[k]
+            if phase_t0 is None or k > start_phase:
+                phase_t0 = solver.t
+            if name == main and exp.t_open is None:
+                exp.on_open(solver)
+            done = solver.t - phase_t0
+            remaining = stage.duration - done
+            if remaining <= 0:
+                continue
+            if done > 0:  # a resumed phase: the rest of it, nothing released twice
+                stage.duration = remaining
+                stage.release = ()
+            bar = Progress(name, stage.duration + done, enabled=show, rank=comm.rank)
+            is_main = name == main
+            next_sample = solver.t if is_main else math.inf
+            if is_main:
+                ckpt.next = solver.t + r.checkpoint_every
+            for _ in solver.steps(stage):
+                remesher(solver)
+                if not is_main:
+                    bar.update(solver.t - phase_t0, lambda: {
+                        "rms speed": f"{exp.rms_speed(solver):.2g} m/s"})
+                    continue
+                if solver.t >= next_sample - 1e-12:
+                    exp.sample(solver)
+                    next_sample += r.record_every
+                    reason = exp.should_stop()
+                    if reason:
+                        stop_reason = reason
+                        break
+                if fields is not None:
+                    fields(solver)
+                if ckpt.due(solver.t):
+                    ckpt.save(solver, name, phase_t0)
+                bar.update(solver.t - phase_t0, lambda: exp.progress_figures(solver))
+            bar.close(f"done at t = {solver.t - phase_t0:.4g} s ({solver.step} steps, "
+                      f"{time.perf_counter() - wall0:.1f} s wall)")
+            if not is_main:
+                ckpt.save(solver, phases[k + 1][0] if k + 1 < len(phases) else name,
+                          solver.t)
+                phase_t0 = None
+        if not exp.samples.t or exp.samples.t[-1] < solver.t - exp.t_open - 1e-12:
+            exp.sample(solver)
+        if fields is not None:
+            fields.write(solver)
+    except SolverError as exc:
+        summary = _failed(sc, exp, solver, out, "failed", str(exc), exc, wall0)
+        if rank0:
+            _hint(out, sc, say, failed=True)
+        raise RunFailed(str(exc), summary) from exc
+    except KeyboardInterrupt:
+        # the step that was interrupted may be half done: keep the last checkpoint as it is
+        _failed(sc, exp, solver, out, "interrupted", "interrupted (Ctrl-C)", None, wall0)
+        if rank0:
+            _hint(out, sc, say, failed=False)
+        raise
+    wall = time.perf_counter() - wall0
+    summary, extras = exp.summary(solver, stop_reason)
+    summary = {"status": "ok", "scenario": sc.name, "kind": sc.kind, **summary,
+               "model": exp.material.name, "params": exp.material.set_name,
+               "parameters": exp.material.parameters(),
+               "parameter_source": exp.material.source,
+               "cells": cells0, "cells_end": int(solver.dmesh.allreduce(solver.n_cells)),
+               "steps": solver.step, "remeshes": solver.remeshes, "ranks": comm.size,
+               "wall_s": wall, "cost_per_cell_step_s": solver.cost_per_cell_step(),
+               "timings_s": dict(solver.timings), "remesh_s": remesher.seconds}
+    summary = _finite(summary)
+    if rank0:
+        write_json(out / "summary.json", summary)
+        write_history(out / "history.csv", exp.samples.arrays(), exp.history_columns)
+        if sc.output.plots:
+            exp.plot(out / "plots", extras, summary)
+    if sc.output.render and fields is not None and rank0:
+        _render(exp, out, sc, solver, say)
+    return summary
+
+
+def _render(exp, out: Path, sc: Scenario, solver, say) -> None:
+    from . import render
+
+    ok, why = render.available()
+    if not ok:
+        say(f"pictures skipped: {why}")
+        return
+    walls = exp.wall_segments(solver)
+    times = list(sc.output.render_times) or None
+    if times is not None and exp.t_open is not None:
+        times = [exp.t_open + t for t in times]
+    mirror = bool(getattr(exp.g, "half", False))
+    render.render_fields(out / "fields", out / "pictures", times=times, mirror_x=mirror,
+                         walls=walls, title=sc.name)
+    if sc.output.animation:
+        render.render_animation(out / "fields", out / "pictures" / "discharge.gif",
+                                mirror_x=mirror, walls=walls)
+
+
+def _failed(sc, exp, solver, out: Path, status: str, message: str, exc, wall0) -> dict:
+    summary = {"status": status, "scenario": sc.name, "kind": sc.kind, "error": message,
+               "step": getattr(exc, "step", solver.step),
+               "time_s": getattr(exc, "time", solver.t),
+               "where": getattr(exc, "where", None),
+               "last_good_state": getattr(exc, "snapshot", None),
+               "checkpoint": str(out / "checkpoint.npz") if (out / "checkpoint.npz").exists()
+               else None,
+               "wall_s": time.perf_counter() - wall0}
+    summary = _finite(summary)
+    if solver.comm.rank == 0:
+        write_json(out / "summary.json", summary)
+        if exp.samples.t:
+            write_history(out / "history.csv", exp.samples.arrays(), exp.history_columns)
+    return summary
+
+
+def _hint(out: Path, sc: Scenario, say, *, failed: bool) -> None:
+    src = sc.source or "SCENARIO.toml"
+    if (out / "checkpoint.npz").exists():
+        extra = (" (with e.g. --set run.time_step_safety=0.35 to retry more carefully)"
+                 if failed else "")
+        say(f"kept what was written in {out}; resume from the last checkpoint with:\n"
+            f"  biomassfe run {src} --out {out} --resume{extra}")
+    else:
+        say(f"kept what was written in {out}; no checkpoint was written yet: run again")

@@ -1,0 +1,171 @@
+"""The critical outlet width W_cr: ``biomassfe wcr SCENARIO.toml --out DIR [--tol 0.0005]``.
+
+Two methods, as in thesis sec. 3.2.3 and 3.4.1:
+
+* **Dichotomy.** Runs at two widths, one arching and one flowing (the bracket is widened until
+  it holds), then narrowed until the arching and flowing widths are within ``2 tol``; W_cr is
+  their mean with ``+- tol``. A run is *arching* when its rate is more than ten times below
+  the flowing reference (Eq. 4.5; sec. 3.3.2). Each bracketing run stops as soon as its verdict
+  is clear (``run.stop_when_decided``). With K MPI ranks each round tries K widths at once,
+  evenly spaced inside the bracket (a (K+1)-section).
+* **Extrapolation.** Full runs at flowing widths (default 1.5, 2, 2.5 and 3 times the dichotomy
+  W_cr), a least-squares line through (W, q_m), and its intersection with the W axis.
+
+``DIR/summary.json`` has ``w_cr_m``, ``w_cr_bounds_m``, ``w_cr_extrapolated_m`` (with its
+standard error) and every run made (width, rate, verdict, folder); every run folder is kept
+under ``DIR/runs/``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import config
+from .config import ScenarioError
+
+
+def _runs_dir(out: Path, width: float, tag: str) -> Path:
+    return out / "runs" / f"{tag}_W{1e3 * width:.3f}mm"
+
+
+def _one(sc_data, source, overrides, width, out, tag, comm, decided):
+    from .runner import RunFailed, run
+
+    folder = _runs_dir(out, width, tag)
+    extra = [f"hopper.outlet_width={width!r}"]
+    if decided:
+        extra += ["run.stop_when_decided=true", "output.render=false", "run.fields_every=0"]
+    sc = config.from_dict(sc_data, source=source, overrides=list(overrides) + extra,
+                          name=f"{Path(source).stem}/W={1e3 * width:.3f}mm")
+    done = folder / "summary.json"
+    if done.is_file():
+        data = json.loads(done.read_text())
+        if data.get("status") == "ok":
+            return _record(width, data, folder, tag)
+    try:
+        data = run(sc, folder, overwrite=True, progress=False, comm=comm, quiet=True)
+    except RunFailed as exc:
+        return {"width_m": width, "status": "failed", "error": str(exc), "folder": str(folder),
+                "role": tag}
+    return _record(width, data, folder, tag)
+
+
+def _record(width, data, folder, tag) -> dict:
+    return {"width_m": width, "status": "ok", "q_m_kg_s": data["q_m_kg_s"],
+            "arching": bool(data["arching"]), "stop_reason": data.get("stop_reason"),
+            "folder": str(folder), "role": tag, "wall_s": data.get("wall_s")}
+
+
+def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
+                   low: float | None = None, high: float | None = None,
+                   widths: list[float] | None = None, overrides=(), comm=None,
+                   say=None) -> dict:
+    """Run the dichotomy and the extrapolation; returns (and writes) the summary."""
+    from mpi4py import MPI
+
+    from .design import critical_width_by_extrapolation
+
+    comm = comm or MPI.COMM_WORLD
+    size, rank = comm.size, comm.rank
+    say = say or (lambda *a: print(*a, file=sys.stderr, flush=True) if rank == 0 else None)
+    path = Path(path)
+    out = Path(out)
+    if not tol > 0:
+        raise ScenarioError("--tol", tol, "(0, inf) m")
+    data = config.read_toml(path)
+    sc = config.from_dict(data, source=str(path), overrides=overrides, name=path.stem)
+    if sc.kind != "hopper":
+        raise ScenarioError("geometry", sc.kind, "a [hopper] scenario", str(path))
+    g = sc.geometry
+    w_max = 0.9 * g.bin_width
+    h_out = g.cell_size * g.outlet_refinement
+    lo = low if low is not None else max(2 * h_out, 0.004)
+    hi = high if high is not None else min(max(8 * lo, 0.06), w_max)
+    if not 0 < lo < hi < g.bin_width:
+        raise ScenarioError("--low/--high", [lo, hi], f"0 < low < high < bin_width "
+                            f"({g.bin_width:g} m)", str(path))
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    comm.barrier()
+    t0 = time.perf_counter()
+    runs: list[dict] = []
+
+    def evaluate(ws, tag, decided=True):
+        """Run the widths ws spread over the ranks; every rank gets every record."""
+        if size > 1:
+            mine = [w for i, w in enumerate(ws) if i % size == rank]
+            res = [_one(data, str(path), overrides, w, out, tag, MPI.COMM_SELF, decided)
+                   for w in mine]
+            allres = comm.allgather(res)
+            res = [r for part in allres for r in part]
+        else:
+            res = [_one(data, str(path), overrides, w, out, tag, comm, decided) for w in ws]
+        res.sort(key=lambda r: r["width_m"])
+        for r in res:
+            if r["status"] != "ok":
+                raise RuntimeError(f"W = {1e3 * r['width_m']:.3f} mm: the run failed "
+                                   f"({r['error']}); see {r['folder']}")
+            say(f"[wcr] W = {1e3 * r['width_m']:.3f} mm: "
+                f"{'arching' if r['arching'] else 'flowing'} (q = {r['q_m_kg_s']:.3g} kg/s)")
+        runs.extend(res)
+        return res
+
+    # bracket: an arching low and a flowing high
+    res = evaluate([lo, hi], "bracket")
+    while not res[0]["arching"]:
+        lo *= 0.5
+        if lo < 1e-3:
+            raise RuntimeError(f"no arching down to W = {1e3 * lo:.2f} mm: no critical width "
+                               "above 1 mm")
+        res = evaluate([lo], "bracket") + [res[-1]]
+    while res[-1]["arching"]:
+        hi = min(2 * hi, w_max)
+        res = [res[0]] + evaluate([hi], "bracket")
+        if hi >= w_max and res[-1]["arching"]:
+            raise RuntimeError(f"arching up to W = {1e3 * hi:.1f} mm (0.9 of the bin width)")
+    while hi - lo > 2 * tol:
+        k = size
+        ws = [lo + (hi - lo) * (i + 1) / (k + 1) for i in range(k)]
+        res = evaluate(ws, "dichotomy")
+        arch = [r["width_m"] for r in res if r["arching"]]
+        flow = [r["width_m"] for r in res if not r["arching"]]
+        if arch and flow and max(arch) > min(flow):
+            say(f"[wcr] note: not monotonic (arching at {1e3 * max(arch):.3f} mm above flowing "
+                f"at {1e3 * min(flow):.3f} mm); keeping the widest arching width")
+        lo = max([lo] + arch)
+        hi = min([hi] + [w for w in flow if w > lo])
+    w_cr = 0.5 * (lo + hi)
+    say(f"[wcr] dichotomy: W_cr = {1e3 * w_cr:.2f} +- {1e3 * 0.5 * (hi - lo):.2f} mm")
+    ws = widths or [f * w_cr for f in (1.5, 2.0, 2.5, 3.0)]
+    ws = [w for w in ws if w < w_max]
+    ext = evaluate(ws, "extrapolation", decided=False)
+    flowing = [r for r in ext if not r["arching"]]
+    w_ext, w_err = None, None
+    if len(flowing) >= 2:
+        w_ext, w_err = critical_width_by_extrapolation(
+            np.array([r["width_m"] for r in flowing]), np.array([r["q_m_kg_s"] for r in flowing]))
+        say(f"[wcr] extrapolated: W_cr = {1e3 * w_ext:.2f} +- {1e3 * w_err:.2f} mm")
+    summary = {"w_cr_m": w_cr, "w_cr_tolerance_m": 0.5 * (hi - lo), "w_cr_bounds_m": [lo, hi],
+               "w_cr_extrapolated_m": w_ext, "w_cr_extrapolated_stderr_m": w_err,
+               "tol_m": tol, "ranks": size, "wall_s": time.perf_counter() - t0,
+               "scenario": str(path), "overrides": list(overrides), "runs": runs}
+    if rank == 0:
+        from .runner import _finite, write_json
+
+        write_json(out / "summary.json", _finite(summary))
+        _plot(out, runs, w_cr, w_ext)
+    return summary
+
+
+def _plot(out: Path, runs: list[dict], w_cr: float, w_ext: float | None) -> None:
+    from . import plots
+
+    pts = [{"W": r["width_m"], "q": r["q_m_kg_s"]} for r in runs if r["status"] == "ok"]
+    plots.plot_rate_vs_width(pts, out / "rate_vs_width.png", reference=None,
+                             title=f"W_cr = {1e3 * w_cr:.2f} mm (dichotomy)"
+                             + ("" if w_ext is None else f", {1e3 * w_ext:.2f} mm (line)"))

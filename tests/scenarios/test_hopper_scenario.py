@@ -1,0 +1,182 @@
+"""Reduced hopper runs (coarse mesh, short discharge): the physics trends of the shipped
+scenarios and the run folder's contract.
+
+Source of the trends: thesis sec. 2.5.2 (q_m rises with W, about as W^1.5 in Eq. 4.5), sec.
+3.3.2 (a narrow outlet arches, a wide one flows), and mass conservation (discharged + left =
+charged; tolerance 0.5 % as the issue states, the solver books removed cells exactly).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from biomassfe.scenarios import config
+from biomassfe.scenarios.runner import RunFailed, run
+
+DEMOS = Path(__file__).resolve().parents[2] / "demos" / "scenarios"
+
+#: a coarse pilot hopper (mu = 30 deg, 30 mm cells, filled in the hopper part only)
+COARSE = ["hopper.cell_size=0.03", "hopper.fill_height=0.45", "run.settle_time=0.5",
+          "run.settle_speed=0.005", "run.fields_every=0", "output.render=false",
+          "output.plots=false"]
+
+
+def _run(tmp_path, name, extra, scenario="pilot_hopper.toml"):
+    sc = config.load(DEMOS / scenario, COARSE + list(extra))
+    return run(sc, tmp_path / name, progress=False, quiet=True)
+
+
+@pytest.fixture(scope="module")
+def widths(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("widths")
+    return {w: _run(tmp, f"W{w}", [f"hopper.outlet_width={w}", "run.discharge_time=0.8"])
+            for w in (0.05, 0.10)}
+
+
+def test_rate_rises_with_outlet_width_about_as_w_to_the_1_5(widths):
+    q5, q10 = widths[0.05]["q_m_kg_s"], widths[0.10]["q_m_kg_s"]
+    # Eq. 4.5: (W - 2.5 d50)^1.5 gives a ratio of 2.97 between 100 and 50 mm
+    assert 2.0 < q10 / q5 < 4.0, (q5, q10)
+    for s in widths.values():
+        assert not s["arching"]
+        assert abs(s["mass_balance_error"]) < 5e-3
+        assert s["q_m_window_s"][1] > s["q_m_window_s"][0]
+
+
+def test_summary_has_the_contract_keys(widths):
+    s = widths[0.05]
+    for k in ("q_m_kg_s", "q_m_window_s", "arching", "mfi", "discharged_kg",
+              "mass_balance_error", "model", "params", "cells", "steps", "wall_s"):
+        assert k in s, k
+    assert s["model"] == "hypoplastic" and s["params"] == "pine-as-ground"
+    assert s["status"] == "ok"
+    assert 0.0 <= s["mfi"] <= 1.0
+
+
+def test_narrow_outlet_arches_and_wide_one_flows(tmp_path):
+    narrow = _run(tmp_path, "narrow", ["hopper.half_angle_deg=24.4", "hopper.outlet_width=0.012",
+                                       "hopper.opening=\"slide\"", "run.discharge_time=3.0",
+                                       "run.arching_window=0.5"])
+    assert narrow["arching"] and narrow["stop_reason"] == "arching"
+    assert narrow["q_m_kg_s"] < 0.1 * narrow["arching_reference_kg_s"]
+    assert abs(narrow["mass_balance_error"]) < 5e-3
+    wide = _run(tmp_path, "wide", ["hopper.half_angle_deg=24.4", "hopper.outlet_width=0.08",
+                                   "hopper.opening=\"slide\"", "run.discharge_time=0.8"])
+    assert not wide["arching"] and wide["q_m_kg_s"] > 0.5 * wide["arching_reference_kg_s"]
+
+
+def test_run_folder_outputs_and_resume(tmp_path):
+    out = tmp_path / "pilot"
+    sc = config.load(DEMOS / "pilot_hopper.toml",
+                     COARSE + ["run.discharge_time=0.3", "run.checkpoint_every=0.1",
+                               "run.fields_every=0.15", "output.plots=true"])
+    first = run(sc, out, progress=False, quiet=True)
+    names = {p.name for p in out.iterdir()}
+    assert {"scenario.toml", "summary.json", "history.csv", "checkpoint.npz", "fields",
+            "plots"} <= names
+    assert (out / "plots" / "discharge.png").stat().st_size > 1000
+    hist = np.genfromtxt(out / "history.csv", delimiter=",", names=True)
+    assert np.all(np.diff(hist["t_s"]) > 0) and hist["m_t_kg"][-1] == pytest.approx(
+        first["discharged_through_outlet_kg"])
+    # the resolved scenario reproduces the run's scenario
+    assert config.load(out / "scenario.toml").to_dict() == sc.to_dict()
+    # a results folder is not overwritten ...
+    with pytest.raises(config.ScenarioError, match="holds results"):
+        run(sc, out, progress=False, quiet=True)
+    # ... but continued: from the last checkpoint to a longer discharge
+    longer = config.load(DEMOS / "pilot_hopper.toml",
+                         COARSE + ["run.discharge_time=0.5", "run.checkpoint_every=0.1"])
+    cont = run(longer, out, resume=True, progress=False, quiet=True)
+    assert cont["discharge_time_s"] == pytest.approx(0.5, abs=0.02)
+    assert cont["discharged_kg"] > first["discharged_kg"]
+    assert abs(cont["mass_balance_error"]) < 5e-3
+
+
+def test_a_failed_run_keeps_its_files_and_reports_no_results(tmp_path, monkeypatch):
+    from biomassfe.solver import SolverError
+    from biomassfe.solver.explicit import Solver
+
+    original = Solver.advance
+
+    def failing(self, damping=0.0):
+        if self.step == 400:
+            raise SolverError("cell 7 inverted (a test)", step=self.step, time=self.t,
+                              where=[0.01, 0.02], cause="injected")
+        return original(self, damping)
+
+    monkeypatch.setattr(Solver, "advance", failing)
+    sc = config.load(DEMOS / "pilot_hopper.toml", COARSE + ["run.discharge_time=0.5"])
+    with pytest.raises(RunFailed):
+        run(sc, tmp_path / "f", progress=False, quiet=True)
+    s = json.loads((tmp_path / "f" / "summary.json").read_text())
+    assert s["status"] == "failed" and "cell 7 inverted" in s["error"]
+    assert s["where"] == [0.01, 0.02] and s["step"] == 400
+    assert "q_m_kg_s" not in s and "arching" not in s
+    assert (tmp_path / "f" / "scenario.toml").exists()
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "biomassfe.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=120)
+
+
+def test_cli_bad_input_is_a_clear_error_before_anything_runs(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[hopper]\nhalf_angle_deg = 120\n")
+    r = _cli("run", str(bad), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    assert "hopper.half_angle_deg" in r.stderr and str(bad) in r.stderr
+    assert "(0, 90] deg" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "o").exists()
+    r = _cli("run", str(DEMOS / "pilot_hopper.toml"), "--out", str(tmp_path / "o"),
+             "--set", "hopper.outlet_width=0.9")
+    assert r.returncode == 2 and "less than hopper.bin_width" in r.stderr
+    r = _cli("run", str(DEMOS / "pilot_hopper.toml"), "--out", str(tmp_path / "o"), "--resume")
+    assert r.returncode == 2 and "checkpoint.npz" in r.stderr
+    (tmp_path / "file").write_text("x")
+    r = _cli("run", str(DEMOS / "pilot_hopper.toml"), "--out", str(tmp_path / "file"))
+    assert r.returncode == 2 and "existing file" in r.stderr
+
+
+def test_sweep_table_and_restart_skips_finished_cases(tmp_path):
+    from biomassfe.scenarios.sweep import run_sweep
+
+    sw = tmp_path / "sweep.toml"
+    sw.write_text(
+        f'[sweep]\nscenario = "{DEMOS / "pilot_hopper.toml"}"\n[sweep.set]\n'
+        + "".join(f'"{k.split("=")[0]}" = {k.split("=", 1)[1]}\n' for k in COARSE)
+        + '"run.discharge_time" = 0.4\n'
+        '[sweep.grid]\n"hopper.outlet_width" = [0.06, 0.09]\n')
+    rows = run_sweep(sw, tmp_path / "out", progress=False)
+    assert [r["status"] for r in rows] == ["ok", "ok"]
+    table = (tmp_path / "out" / "table.csv").read_text().splitlines()
+    assert len(table) == 3 and "hopper.outlet_width" in table[0] and "q_m_kg_s" in table[0]
+    stamp = (tmp_path / "out" / "cases" / rows[0]["case"] / "summary.json").stat().st_mtime
+    run_sweep(sw, tmp_path / "out", progress=False)
+    assert (tmp_path / "out" / "cases" / rows[0]["case"] / "summary.json").stat().st_mtime \
+        == stamp
+
+
+def test_wcr_dichotomy_and_extrapolation_logic(tmp_path, monkeypatch):
+    """The search itself, on a stand-in rig whose runs arch below 20.5 mm and flow above with
+    q = 100 (W - 0.02) kg/s: the dichotomy brackets 20.5 mm within tol, the line gives 20 mm."""
+    from biomassfe.scenarios import wcr
+
+    def fake(sc_data, source, overrides, width, out, tag, comm, decided):
+        arch = width < 0.0205
+        q = 1e-4 if arch else 100.0 * (width - 0.02)
+        return {"width_m": width, "status": "ok", "q_m_kg_s": q, "arching": arch,
+                "folder": str(out), "role": tag}
+
+    monkeypatch.setattr(wcr, "_one", fake)
+    s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w", tol=5e-4)
+    assert abs(s["w_cr_m"] - 0.0205) <= 5e-4 + 1e-12
+    assert s["w_cr_bounds_m"][0] < 0.0205 < s["w_cr_bounds_m"][1]
+    assert s["w_cr_extrapolated_m"] == pytest.approx(0.02, abs=1e-9)
+    assert json.loads((tmp_path / "w" / "summary.json").read_text())["runs"]
