@@ -202,9 +202,7 @@ class MaterialModel:
         det = state.fields.get("detached")
         if det is None or not det.any():
             return state.stress
-        out = state.stress.copy()
-        out[det.astype(bool)] = 0.0
-        return out
+        return np.where(det.astype(bool)[:, None, None], 0.0, state.stress)
 
     def bulk_density(self, state: State) -> np.ndarray:
         """Bulk (dry) density rho_p / (1 + e) in kg/m3."""

@@ -432,6 +432,7 @@ class HopperDischarge:
             sel = t >= t[-1] - w
             q, m0 = np.polyfit(t[sel], m[sel], 1)
             rates = np.diff(m[sel]) / np.diff(t[sel])
+            q = max(float(q), 0.0)  # a flat record: the fit's round-off, not a negative flow
             win = metrics.SteadyFlow(t0=float(t[sel][0]), t1=float(t[-1]), q=float(q),
                                      q_std=float(rates.std()), r2=float("nan"),
                                      n=int(sel.sum()), m0=float(m0 + q * t[sel][0]))

@@ -115,30 +115,39 @@ def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
         runs.extend(res)
         return res
 
+    def bracket():
+        """(widest arching width below the narrowest flowing one, narrowest flowing width)
+        over every run so far (None where there is none)."""
+        flow = [r["width_m"] for r in runs if not r["arching"]]
+        hi_ = min(flow) if flow else None
+        arch = [r["width_m"] for r in runs if r["arching"] and (hi_ is None or
+                                                                r["width_m"] < hi_)]
+        if flow and any(r["arching"] and r["width_m"] > hi_ for r in runs):
+            say("[wcr] note: arching above the narrowest flowing width (not monotonic); the "
+                "bracket uses the narrowest flowing width")
+        return (max(arch) if arch else None), hi_
+
     # bracket: an arching low and a flowing high
-    res = evaluate([lo, hi], "bracket")
-    while not res[0]["arching"]:
-        lo *= 0.5
+    evaluate([lo, hi], "bracket")
+    a, f = bracket()
+    while a is None:
+        lo = 0.5 * (f if f is not None else lo)
         if lo < 1e-3:
             raise RuntimeError(f"no arching down to W = {1e3 * lo:.2f} mm: no critical width "
                                "above 1 mm")
-        res = evaluate([lo], "bracket") + [res[-1]]
-    while res[-1]["arching"]:
+        evaluate([lo], "bracket")
+        a, f = bracket()
+    while f is None:
         hi = min(2 * hi, w_max)
-        res = [res[0]] + evaluate([hi], "bracket")
-        if hi >= w_max and res[-1]["arching"]:
+        evaluate([hi], "bracket")
+        a, f = bracket()
+        if f is None and hi >= w_max:
             raise RuntimeError(f"arching up to W = {1e3 * hi:.1f} mm (0.9 of the bin width)")
+    lo, hi = a, f
     while hi - lo > 2 * tol:
         k = size
-        ws = [lo + (hi - lo) * (i + 1) / (k + 1) for i in range(k)]
-        res = evaluate(ws, "dichotomy")
-        arch = [r["width_m"] for r in res if r["arching"]]
-        flow = [r["width_m"] for r in res if not r["arching"]]
-        if arch and flow and max(arch) > min(flow):
-            say(f"[wcr] note: not monotonic (arching at {1e3 * max(arch):.3f} mm above flowing "
-                f"at {1e3 * min(flow):.3f} mm); keeping the widest arching width")
-        lo = max([lo] + arch)
-        hi = min([hi] + [w for w in flow if w > lo])
+        evaluate([lo + (hi - lo) * (i + 1) / (k + 1) for i in range(k)], "dichotomy")
+        lo, hi = bracket()
     w_cr = 0.5 * (lo + hi)
     say(f"[wcr] dichotomy: W_cr = {1e3 * w_cr:.2f} +- {1e3 * 0.5 * (hi - lo):.2f} mm")
     ws = widths or [f * w_cr for f in (1.5, 2.0, 2.5, 3.0)]

@@ -70,6 +70,7 @@ from .walls import (
     SideWalls,
     apply_side_friction,
     enforce_walls,
+    prescribe_velocity,
     side_friction_forces,
 )
 
@@ -260,8 +261,9 @@ class Solver:
         self.step = 0
         self.discharged = 0.0
         self.history: list[dict] = []
-        self.reactions: dict[str, np.ndarray] = {}
-        self.wall_contacts: dict[str, int] = {}
+        self._reactions: dict[str, np.ndarray] = {}
+        self._contacts: dict[str, int] = {}
+        self._impulses = None
         self._mobile = np.array([0.0 if f else 1.0 for f in self.options.ale_fixed])
         self.dt_prev = 0.0
         self.dt0 = None
@@ -488,6 +490,25 @@ class Solver:
         shift = self.mean_stress() - np.trace(sig, axis1=1, axis2=2) / 3.0
         return sig + shift[:, None, None] * np.eye(3)
 
+    @property
+    def reactions(self) -> dict[str, np.ndarray]:
+        """``name -> (fx, fy)``, N (per the model's depth): the force the material exerted on
+        each wall and prescribed-velocity set over the last step (all ranks)."""
+        if self._impulses is not None:
+            names, _, totals, dt_avg = self._impulses
+            for k, name in enumerate(names):
+                self._reactions[name] = -totals[2 * k:2 * k + 2] / dt_avg
+        return dict(self._reactions)
+
+    @property
+    def wall_contacts(self) -> dict[str, int]:
+        """``name -> number of owned nodes`` each wall touched in the last step (all ranks)."""
+        if self._impulses is not None:
+            names, walls, totals, _ = self._impulses
+            for k, name in enumerate(walls):
+                self._contacts[name] = int(totals[2 * len(names) + k])
+        return dict(self._contacts)
+
     def wall(self, name: str) -> RigidWall:
         for w in self.walls:
             if w.name == name:
@@ -504,6 +525,7 @@ class Solver:
 
     _stage_ctx: dict | None = None
     _side_budget: np.ndarray | None = None
+    _weight_key: tuple | None = None
 
     def _internal_force(self) -> None:
         """Geometry at the current x, bulk viscosity, averaged pressure, and f = f_ext - f_int."""
@@ -519,8 +541,8 @@ class Solver:
         b1, b2 = opts.bulk_viscosity
         self._wave = np.asarray(self.model.wave_speed(self.state), dtype=float)
         if b1 or b2:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                rho = self.cell_mass / self.volume
+            # a cell of zero volume stops the run at the time-step check below
+            rho = self.cell_mass / np.where(self.volume > 0.0, self.volume, np.inf)
             self.q = bulk_viscosity(rho, self.altitude, self._wave, self._theta, b1, b2)
             mean = mean - self.q
         if opts.volumetric != "cell":
@@ -534,7 +556,12 @@ class Solver:
         self.dmesh.sum_shared(f)
         self._combine_pairs(f)
         # after the sum: the nodal masses are already totals on every copy of a shared node
-        f += self.mass[:, None] * self._gravity_at(self.t)
+        g = self._gravity_at(self.t)
+        key = (id(self.mass), float(g[0]), float(g[1]))
+        if self._weight_key != key:
+            self._weight = self.mass[:, None] * g
+            self._weight_key = key
+        f += self._weight
         sw = self.side_walls
         if sw is not None and not self.axisymmetric:
             budget = np.zeros(len(f))
@@ -636,23 +663,17 @@ class Solver:
         contacts = np.zeros(len(live))
         for k, (fx, nodes) in enumerate(fixes):
             vx, vy = fx.values(t_mid)
-            before = v[nodes]
-            if vx is not None:
-                v[nodes, 0] = vx
-            if vy is not None:
-                v[nodes, 1] = vy
-            own = self.owned[nodes]
-            impulses[k] = (self.mass[nodes][own, None] * (v[nodes][own] - before[own])).sum(0)
+            prescribe_velocity(v, nodes, -1.0 if vx is None else 1.0, 0.0 if vx is None else vx,
+                               -1.0 if vy is None else 1.0, 0.0 if vy is None else vy,
+                               self.mass, self.owned, impulses[k])
         if live:
             contacts[:] = enforce_walls(live, self.x, v, self.active, self.mass, self.owned, dt,
                                         self.t, self.h_median / 3.0, impulses[len(fixes):])
         if fixes or live:
-            # one reduction for all; a reaction is the force the material exerts on the body
+            # one reduction for all; the reactions are formed when asked for
             totals = self.dmesh.allreduce(np.concatenate([impulses.ravel(), contacts]))
-            for k, name in enumerate([fx.name for fx, _ in fixes] + [w.name for w in live]):
-                self.reactions[name] = -totals[2 * k:2 * k + 2] / dt_avg
-            for k, w in enumerate(live):
-                self.wall_contacts[w.name] = int(totals[2 * len(impulses) + k])
+            self._impulses = ([fx.name for fx, _ in fixes] + [w.name for w in live],
+                              [w.name for w in live], totals, dt_avg)
         for w in self.walls:
             w.advance(self.t, dt)
         t1 = clock()

@@ -104,7 +104,8 @@ class RigidWall:
         """Translate the wall over ``[t_from, t_from + dt]`` (midpoint velocity)."""
         if t_from < self._t_offset:
             return
-        self._offset = self._offset + dt * self.velocity_at(t_from + 0.5 * dt)
+        if callable(self.velocity) or self.velocity[0] or self.velocity[1]:
+            self._offset = self._offset + dt * self.velocity_at(t_from + 0.5 * dt)
         self._t_offset = t_from + dt
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
@@ -232,6 +233,20 @@ def enforce_walls(walls, x: np.ndarray, v: np.ndarray, active: np.ndarray, mass:
     _contact_all(x, v, active, mass, owned, geo, flags, float(dt), 2 if k > 1 else 1, impulse,
                  counts)
     return counts
+
+
+@numba.njit(cache=True)
+def prescribe_velocity(v, nodes, set_x, vx, set_y, vy, mass, owned, impulse):
+    """Set the x (``set_x > 0``) and y (``set_y > 0``) velocity of ``nodes``; add ``m dv`` over
+    the owned ones to ``impulse``."""
+    for a in nodes:
+        dx = vx - v[a, 0] if set_x > 0.0 else 0.0
+        dy = vy - v[a, 1] if set_y > 0.0 else 0.0
+        if owned[a]:
+            impulse[0] += mass[a] * dx
+            impulse[1] += mass[a] * dy
+        v[a, 0] += dx
+        v[a, 1] += dy
 
 
 @dataclass

@@ -180,3 +180,9 @@ def test_wcr_dichotomy_and_extrapolation_logic(tmp_path, monkeypatch):
     assert s["w_cr_bounds_m"][0] < 0.0205 < s["w_cr_bounds_m"][1]
     assert s["w_cr_extrapolated_m"] == pytest.approx(0.02, abs=1e-9)
     assert json.loads((tmp_path / "w" / "summary.json").read_text())["runs"]
+    # a first guess that flows: the bracket is widened down to an arching width
+    s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w2", tol=5e-4,
+                           low=0.03, high=0.05)
+    assert abs(s["w_cr_m"] - 0.0205) <= 5e-4 + 1e-12
+    widths = [r["width_m"] for r in s["runs"]]
+    assert 0.015 in widths and max(widths) < 0.07  # halved from the narrowest flowing one
