@@ -278,7 +278,8 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
                "cells": cells0, "cells_end": int(solver.dmesh.allreduce(solver.n_cells)),
                "steps": solver.step, "remeshes": solver.remeshes, "ranks": comm.size,
                "wall_s": wall, "cost_per_cell_step_s": solver.cost_per_cell_step(),
-               "timings_s": dict(solver.timings), "remesh_s": remesher.seconds}
+               "timings_s": dict(solver.timings), "remesh_s": remesher.seconds,
+               "remesh_skipped": len(remesher.failures)}
     summary = _finite(summary)
     if rank0:
         write_json(out / "summary.json", summary)

@@ -125,6 +125,70 @@ def clean_loop(xy: np.ndarray, tags: np.ndarray, gap: float) -> tuple[np.ndarray
     return xy, tags
 
 
+def _loop_area(xy: np.ndarray) -> float:
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def _crossing(a, b, c, d) -> tuple[float, float] | None:
+    """Where segment ab crosses segment cd (parameters along each), or None."""
+    r, q = b - a, d - c
+    den = r[0] * q[1] - r[1] * q[0]
+    if den == 0.0:
+        return None
+    w = c - a
+    s = (w[0] * q[1] - w[1] * q[0]) / den
+    u = (w[0] * r[1] - w[1] * r[0]) / den
+    if 0.0 <= s <= 1.0 and 0.0 <= u <= 1.0:
+        return s, u
+    return None
+
+
+def untangle_loop(xy: np.ndarray, tags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cut the folds of a closed loop that crosses itself (two parts of a free surface that
+    fell onto each other: the Lagrangian mesh has no self-contact, so they pass through). At
+    each crossing of segments i and j the shorter of the two sub-loops is dropped and the
+    crossing point becomes a vertex; the area given up is the fold's."""
+    xy, tags = np.asarray(xy, float), np.asarray(tags)
+    for _ in range(len(xy)):
+        n = len(xy)
+        if n < 4:
+            break
+        hit = None
+        for i in range(n):
+            a, b = xy[i], xy[(i + 1) % n]
+            lo_x, hi_x = min(a[0], b[0]), max(a[0], b[0])
+            lo_y, hi_y = min(a[1], b[1]), max(a[1], b[1])
+            for j in range(i + 2, n):
+                if i == 0 and j == n - 1:
+                    continue  # adjacent through the closing vertex
+                c, d = xy[j], xy[(j + 1) % n]
+                if max(c[0], d[0]) < lo_x or min(c[0], d[0]) > hi_x or \
+                        max(c[1], d[1]) < lo_y or min(c[1], d[1]) > hi_y:
+                    continue
+                su = _crossing(a, b, c, d)
+                if su is not None:
+                    hit = (i, j, a + su[0] * (b - a))
+                    break
+            if hit:
+                break
+        if hit is None:
+            break
+        i, j, p = hit
+        # the loop splits at p into v0..vi p v(j+1).. (segments i and j cut at p) and
+        # p v(i+1)..vj; the larger in area is the material, the other the fold
+        a_xy = np.vstack([xy[: i + 1], p[None, :], xy[j + 1:]])
+        a_t = np.concatenate([tags[: i + 1], tags[j:j + 1], tags[j + 1:]])
+        b_xy = np.vstack([p[None, :], xy[i + 1:j + 1]])
+        b_t = np.concatenate([tags[i:i + 1], tags[i + 1:j], tags[j:j + 1]])
+        if abs(_loop_area(a_xy)) >= abs(_loop_area(b_xy)):
+            keep_xy, keep_t = a_xy, a_t
+        else:
+            keep_xy, keep_t = b_xy, b_t
+        xy, tags = keep_xy, keep_t
+    return xy, tags
+
+
 def _min_altitude(mesh: TriMesh) -> float:
     p = mesh.points[mesh.cells]
     a2 = np.abs(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
@@ -136,13 +200,15 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
                        gap: float, smoothing: int | None = None) -> TriMesh:
     """Mesh the boundary of ``old`` again (:func:`meshes.mesh_polygon`). The boundary is kept
     as it is unless that fails (it folds onto itself) or leaves a cell thinner than ``gap``;
-    then :func:`clean_loop` cuts the thin features off, with a gap doubling up to
-    ``8 gap``."""
+    then :func:`untangle_loop` cuts the folds of a boundary that crosses itself and
+    :func:`clean_loop` the thin features, with a gap doubling up to ``8 gap``."""
     loops = meshes.boundary_polylines(old)
     trial_gaps = [0.0, gap, 2 * gap, 4 * gap, 8 * gap]
     for attempt, g in enumerate(trial_gaps):
         polys, tags = [], []
         for xy, t in zip(loops.polylines, loops.tags, strict=True):
+            if g > 0:
+                xy, t = untangle_loop(xy, t)
             cxy, ct = clean_loop(xy, t, g) if g > 0 else (xy, t)
             polys.append(cxy)
             tags.append(ct)

@@ -1,0 +1,32 @@
+"""A free surface that has folded through itself (the Lagrangian mesh has no self-contact) is
+cut at the crossing before remeshing: the fold goes, the material's outline stays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import meshes
+from biomassfe.solver.remesh import _loop_area, untangle_loop
+
+
+def test_a_fold_of_the_free_surface_is_cut_at_the_crossing():
+    # unit-ish block whose free surface (tag 3) runs left, dips and folds back over itself
+    xy = np.array([[0, 0], [1, 0], [1, 1], [0.3, 1.0], [0.5, 0.8], [0.7, 1.2], [0, 1.1]], float)
+    tags = np.array([1, 2, 3, 3, 3, 3, 4])
+    with np.testing.assert_raises(meshes.GeometryError):
+        meshes.mesh_polygon([xy], [tags], 0.2)
+    out, t = untangle_loop(xy, tags)
+    # segments 2 ((1,1)-(0.3,1)) and 4 ((0.5,0.8)-(0.7,1.2)) cross at (0.6, 1.0)
+    assert any(np.allclose(p, [0.6, 1.0]) for p in out)
+    # what is left: the block under the surface (1, 0)-(1, 1)-(0.6, 1)-(0.7, 1.2)-(0, 1.1)
+    expected = np.array([[0, 0], [1, 0], [1, 1], [0.6, 1.0], [0.7, 1.2], [0, 1.1]])
+    assert abs(_loop_area(out) - _loop_area(expected)) < 1e-12
+    assert sorted(t.tolist()) == [1, 2, 3, 3, 3, 4]
+    mesh = meshes.mesh_polygon([out], [t], 0.2)
+    assert mesh.n_cells > 0
+
+
+def test_a_simple_loop_is_left_alone():
+    xy = np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
+    out, t = untangle_loop(xy, np.arange(4))
+    assert np.array_equal(out, xy) and t.tolist() == [0, 1, 2, 3]
