@@ -74,6 +74,8 @@ def describe(meta: Mapping) -> str:
     kind = meta["kind"]
     if meta.get("choices"):
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    if meta.get("optional") and kind is not str:
+        return describe({**meta, "optional": False}) + ' or "none"'
     if kind is bool:
         return "true or false"
     if kind is str:
@@ -99,7 +101,8 @@ def _in_range(v: float, meta: Mapping) -> bool:
 def _coerce(name: str, value: Any, meta: Mapping, source: str | None) -> Any:
     kind = meta["kind"]
     allowed = describe(meta)
-    if value is None:
+    if value is None or (meta.get("optional") and value == "none"):
+        # "none" unsets an optional key (--set hopper.fill_height=none, then fill_mass)
         if meta.get("optional"):
             return None
         raise ScenarioError(name, value, allowed, source)

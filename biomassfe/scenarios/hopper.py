@@ -481,10 +481,21 @@ class HopperDischarge:
                                else "arched: no flow to index")
         if self.mu >= 90.0 and stop_reason == "stopped":
             out["heap_angle_deg"] = self.heap_angle(solver)
+        # the bulk density of what passes the outlet (flux-weighted over the profile) turns
+        # the mass rate into the volume rate of the thesis's Fig. 6.7
+        speed = np.asarray(prof["speed"], float)
+        flux = np.asarray(prof["flux"], float)
+        ok = np.isfinite(speed) & np.isfinite(flux) & (speed > 0)
+        rho_out = float(flux[ok].sum() / speed[ok].sum()) if ok.any() else None
+        out["outlet_density_kg_m3"] = rho_out
+        out["q_V_m3_s"] = None if not rho_out or arching else win.q / rho_out
         mc = self.material.moisture_content
         if mc is not None:
             out["moisture_content"] = mc
             out["effective_solid_q_m_kg_s"] = float(metrics.effective_solid_mass(win.q, mc))
+            if out["q_V_m3_s"] is not None:
+                out["effective_solid_q_V_m3_s"] = float(metrics.effective_solid_volume(
+                    out["q_V_m3_s"], win.q, mc))
         return out, extras
 
     def heap_angle(self, solver) -> float | None:

@@ -38,7 +38,8 @@ from .config import ScenarioError
 #: summary numbers put in table.csv (those a case has)
 TABLE_FIELDS = ("q_m_kg_s", "q_m_std_kg_s", "q_m_window_s", "eq_4_5_kg_s", "q_m_over_eq_4_5",
                 "arching", "mfi", "flow_pattern", "q_m_stages_kg_s", "heap_angle_deg",
-                "effective_solid_q_m_kg_s", "moisture_content", "discharged_kg",
+                "effective_solid_q_m_kg_s", "moisture_content", "q_V_m3_s",
+                "effective_solid_q_V_m3_s", "outlet_density_kg_m3", "discharged_kg",
                 "mass_balance_error", "stop_reason", "initial_density_kg_m3", "charge_kg",
                 "cells", "steps", "wall_s")
 _SWEEP_KEYS = {"scenario", "parallel", "set", "grid", "case", "chart", "name"}
