@@ -6,7 +6,7 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 
 PYTHON := .venv/bin/python
-DEMO ?= demos/element_lab.py
+DEMO ?= demos/hopper_discharge.py
 MPI_RANKS ?= 2
 PYTEST_ARGS ?=
 

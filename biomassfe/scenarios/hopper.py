@@ -106,6 +106,7 @@ class Samples:
     m_out: list = field(default_factory=list)       # kg through the outlet plane (rig)
     m_sink: list = field(default_factory=list)      # kg removed at the sink (rig)
     m_inside: list = field(default_factory=list)    # kg still in the model (rig)
+    m_dilute: list = field(default_factory=list)    # kg removed as too dilute (rig)
     kinetic_energy: list = field(default_factory=list)  # J (rig)
     outlet_density: list = field(default_factory=list)  # (n_x,) kg/m3
     outlet_vy: list = field(default_factory=list)       # (n_x,) m/s
@@ -285,6 +286,8 @@ class HopperDischarge:
             side = SideWalls(self.g.side_wall_friction_deg, self.g.axial_length)
         opts = SolverOptions(safety=self.run_opts.time_step_safety, depth=self.g.axial_length,
                              distortion=self.run_opts.step_distortion,
+                             # below a third of the charging density: not a continuum any more
+                             dilute_void_ratio=3.0 * (1.0 + self.e0) - 1.0,
                              failure_path=None if failure_path is None else str(failure_path),
                              record_every=10 ** 9)
         return {"walls": walls, "fixes": fixes, "sinks": [SinkLine((0.0, self.y_sink))],
@@ -357,6 +360,7 @@ class HopperDischarge:
         s.m_sink.append(f * solver.discharged)
         s.m_out.append(f * (solver.discharged + m_below))
         s.m_inside.append(f * m_in)
+        s.m_dilute.append(f * solver.dilute)
         s.kinetic_energy.append(f * solver.kinetic_energy())
         s.outlet_density.append(dens)
         s.outlet_vy.append(vyb)
@@ -456,7 +460,9 @@ class HopperDischarge:
             "initial_density_from": self.e0_from,
             "fill_height_m": self.fill_height,
             "mass_after_settling_kg": self._m0,
-            "mass_balance_error": (s["m_inside"][-1] + s["m_sink"][-1] - self._m0) / self._m0,
+            "dilute_removed_kg": float(s["m_dilute"][-1]),
+            "mass_balance_error": (s["m_inside"][-1] + s["m_sink"][-1] + s["m_dilute"][-1]
+                                   - self._m0) / self._m0,
             "discharge_time_s": float(t[-1]),
         }
         stages = metrics.flow_stages(t, m) if not arching else [win]
@@ -537,7 +543,8 @@ class HopperDischarge:
     # ------------------------------------------------------------------ reporting
     #: history.csv columns (sample name -> header)
     history_columns = {"t": "t_s", "m_out": "m_t_kg", "m_sink": "discharged_at_sink_kg",
-                       "m_inside": "mass_in_rig_kg", "kinetic_energy": "kinetic_energy_J"}
+                       "m_inside": "mass_in_rig_kg", "m_dilute": "removed_dilute_kg",
+                       "kinetic_energy": "kinetic_energy_J"}
 
     @staticmethod
     def rms_speed(solver) -> float:

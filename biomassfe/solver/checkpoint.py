@@ -83,7 +83,7 @@ def _meta(solver, t, step, dt, dt_prev, discharged, walls) -> dict:
         "time": t, "step": step, "dt": dt, "dt_prev": dt_prev, "dt0": solver.dt0,
         "discharged": discharged, "gravity": solver.gravity.tolist(),
         "wall_states": {w.name: st for w, st in zip(solver.walls, walls, strict=True)},
-        "history": solver.history, "remeshes": solver.remeshes,
+        "history": solver.history, "remeshes": solver.remeshes, "dilute": solver.dilute,
     }
 
 
@@ -143,6 +143,7 @@ def restart(path, model, *, comm=None, **solver_kwargs):
     s.discharged = float(meta["discharged"])
     s.history = list(meta["history"])
     s.remeshes = int(meta.get("remeshes", 0))
+    s.dilute = float(meta.get("dilute", 0.0))
     for w in s.walls:
         if w.name in meta["wall_states"]:
             w.restore(meta["wall_states"][w.name])

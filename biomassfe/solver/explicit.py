@@ -115,6 +115,11 @@ class SolverOptions:
             sheared flat and inverted between two remeshing checks where the flow is fast and
             the cells thin (the corner of a hopper outlet); this keeps each step's distortion
             small enough for the remesher to act first.
+        dilute_void_ratio: cells whose void ratio exceeds this are removed (checked with the
+            sinks) and their mass booked in ``Solver.dilute``: material spread that thin (a
+            sliver drawn out along a wall, spray at a free surface) is no longer a granular
+            continuum, and a node left with a milligram of such material gets any force of
+            its neighbours as a runaway acceleration. None: never.
     """
 
     safety: float = 0.7
@@ -133,6 +138,7 @@ class SolverOptions:
     record_every: int = 10
     progress_every_s: float = 0.0
     distortion: float | None = None
+    dilute_void_ratio: float | None = None
 
     def __post_init__(self):
         if not (0.0 < self.safety <= 1.0):
@@ -260,6 +266,8 @@ class Solver:
         self.t = 0.0
         self.step = 0
         self.discharged = 0.0
+        #: kg removed as too dilute to be a continuum (SolverOptions.dilute_void_ratio)
+        self.dilute = 0.0
         self.history: list[dict] = []
         self._reactions: dict[str, np.ndarray] = {}
         self._contacts: dict[str, int] = {}
@@ -755,7 +763,7 @@ class Solver:
             dt = self.dt
         self.dt = dt
         self.timings["time step"] += time.perf_counter() - t1
-        if self.sinks and self.step % max(1, opts.sink_every) == 0:
+        if (self.sinks or opts.dilute_void_ratio) and self.step % max(1, opts.sink_every) == 0:
             self._apply_sinks()
         if self.step % max(1, opts.snapshot_every) == 0:
             self._take_snapshot()
@@ -767,11 +775,17 @@ class Solver:
         for s in self.sinks:
             if self.t >= s.start:
                 remove |= s.crossed(self.centroid)
-        n_rm = int(self.dmesh.allreduce(int(remove.sum())))
-        if n_rm == 0:
+        dilute = np.zeros(self.n_cells, dtype=bool)
+        if self.options.dilute_void_ratio is not None:
+            dilute = ~remove & (self.state.void_ratio > self.options.dilute_void_ratio)
+        counts = self.dmesh.allreduce(np.array([remove.sum(), dilute.sum()], dtype=float))
+        if counts.sum() == 0:
             return
-        self.discharged += float(self.dmesh.allreduce(float(self.cell_mass[remove].sum())))
-        self.remove_cells(remove)
+        booked = self.dmesh.allreduce(np.array([self.cell_mass[remove].sum(),
+                                                self.cell_mass[dilute].sum()]))
+        self.discharged += float(booked[0])
+        self.dilute += float(booked[1])
+        self.remove_cells(remove | dilute)
 
     def remove_cells(self, mask: np.ndarray) -> None:
         """Delete the cells ``mask`` (local, bool) from the computation (collective)."""

@@ -1,0 +1,429 @@
+"""Figures and numbers of the hopper studies (``demos/hopper_studies.py``) for docs/hopper.md.
+
+Reads the study folders, draws each figure beside what the thesis reports (its equations,
+bands and quoted values; the thesis's own plotted points are not published as data) and writes
+``numbers.json``. A study that has not run (or failed) is reported as missing, never filled.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+
+def _cases(folder: Path) -> list[dict]:
+    """The finished cases of a sweep folder: summary.json + the varied keys."""
+    out = []
+    for case in sorted((folder / "cases").glob("*")) if (folder / "cases").is_dir() else []:
+        f = case / "summary.json"
+        if not f.is_file():
+            continue
+        s = json.loads(f.read_text())
+        s["_folder"] = case
+        s["_scenario"] = _resolved(case)
+        out.append(s)
+    return out
+
+
+def _resolved(case: Path) -> dict:
+    import tomllib
+
+    f = case / "scenario.toml"
+    return tomllib.loads(f.read_text()) if f.is_file() else {}
+
+
+def _ok(cases):
+    return [c for c in cases if c.get("status") == "ok"]
+
+
+def _history(case: Path) -> tuple[np.ndarray, np.ndarray]:
+    data = np.genfromtxt(case / "history.csv", delimiter=",", names=True)
+    return np.atleast_1d(data["t_s"]), np.atleast_1d(data["m_t_kg"])
+
+
+def _fig():
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.2), dpi=120)
+    return fig, fig.add_subplot(111)
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path)
+    return path
+
+
+def _eq45(W, mu, phi_c=47.3, rho_p=430.0, d50=1e-3, L=0.4):
+    from biomassfe.scenarios.design import throughput
+
+    return throughput(W, L=L, mu_deg=mu, phi_c_deg=phi_c, rho_p=rho_p, d50=d50)
+
+
+def report(out: Path, docs: Path | None = None) -> dict:
+    out = Path(out)
+    figs = out / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    numbers: dict = {}
+    made: list[Path] = []
+    for name, fn in SECTIONS:
+        try:
+            res = fn(out, figs)
+        except FileNotFoundError as exc:
+            res = {"missing": str(exc)}
+        if res is None:
+            res = {"missing": "not run"}
+        made += res.pop("_figures", [])
+        numbers[name] = res
+    (out / "numbers.json").write_text(json.dumps(numbers, indent=1, default=float) + "\n")
+    if docs is not None:
+        docs.mkdir(parents=True, exist_ok=True)
+        for p in made:
+            shutil.copy(p, docs / f"hopper_{p.name}")
+    return numbers
+
+
+# --------------------------------------------------------------------------- sections
+def outlet_width(out, figs):
+    cases = _ok(_cases(out / "outlet_width"))
+    if not cases:
+        return None
+    W = np.array([c["_scenario"]["hopper"]["outlet_width"] for c in cases])
+    q = np.array([c["q_m_kg_s"] for c in cases])
+    order = np.argsort(W)
+    W, q = W[order], q[order]
+    ref = _eq45(W, 30.0)
+    slope, icpt = np.polyfit(W, q, 1)
+    r = np.corrcoef(W, q)[0, 1]
+    fig, ax = _fig()
+    ww = np.linspace(0.02, 0.11, 100)
+    ax.plot(1e3 * ww, _eq45(ww, 30.0), "r-", label="Eq. 4.5 (thesis)")
+    ax.fill_between(1e3 * ww, 0.8 * _eq45(ww, 30.0), 1.2 * _eq45(ww, 30.0), color="r",
+                    alpha=0.12, label="Eq. 4.5 +-20 % (the thesis's band, Fig. 2.12a)")
+    ax.plot(1e3 * W, q, "bo", label="this solver (G-B, pine as-ground)")
+    ax.plot(1e3 * ww, slope * ww + icpt, "b--", lw=0.8, label="line through ours")
+    ax.set_xlabel("outlet width W [mm]")
+    ax.set_ylabel("q_m [kg/s] (whole rig, L = 0.4 m)")
+    ax.set_title("q_m against W, mu = 30 deg, phi_w = 8.5 deg")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return {"W_m": W.tolist(), "q_m_kg_s": q.tolist(), "eq_4_5_kg_s": ref.tolist(),
+            "ratio": (q / ref).tolist(), "line_slope_kg_s_per_m": slope,
+            "line_intercept_W_m": -icpt / slope, "line_r": r,
+            "_figures": [_save(fig, figs / "q_vs_W.png")]}
+
+
+def mesh(out, figs):
+    cases = _ok(_cases(out / "mesh"))
+    if not cases:
+        return None
+    h = [c["_scenario"]["hopper"]["cell_size"] for c in cases]
+    return {"cell_size_m": h, "q_m_kg_s": [c["q_m_kg_s"] for c in cases],
+            "cells": [c["cells"] for c in cases], "wall_s": [c["wall_s"] for c in cases],
+            "q_m_std_kg_s": [c["q_m_std_kg_s"] for c in cases]}
+
+
+def mohr_coulomb(out, figs):
+    cases = _ok(_cases(out / "mohr_coulomb"))
+    if not cases:
+        return None
+    fig, ax = _fig()
+    res = {}
+    for c in cases:
+        t, m = _history(c["_folder"])
+        label = c["params"] + (" (G-B)" if c["model"] == "hypoplastic" else " (M-C)")
+        ax.plot(t, m, label=f"{label}: {c['q_m_kg_s']:.2f} kg/s")
+        res[c["params"]] = c["q_m_kg_s"]
+    tt = np.linspace(0, 3, 10)
+    ax.plot(tt, 2.99 * tt, "k:", label="Eq. 4.5 slope, 2.99 kg/s (~ the experiment)")
+    ax.set_xlabel("time since opening [s]")
+    ax.set_ylabel("discharged mass m_t [kg]")
+    ax.set_title("G-B and Mohr-Coulomb, W = 60 mm, mu = 30 deg (thesis Fig. 2.11c)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    res["_figures"] = [_save(fig, figs / "mohr_coulomb.png")]
+    return res
+
+
+def wall_friction(out, figs):
+    cases = _ok(_cases(out / "wall_friction"))
+    if not cases:
+        return None
+    pw = np.array([c["_scenario"]["hopper"]["wall_friction_deg"] for c in cases])
+    o = np.argsort(pw)
+    pw = pw[o]
+    q = np.array([cases[i]["q_m_kg_s"] for i in o])
+    mfi = np.array([np.nan if cases[i]["mfi"] is None else cases[i]["mfi"] for i in o])
+    fig, ax = _fig()
+    ax.plot(pw, q, "bo-", label="q_m, this solver")
+    ax.axhline(3.0, color="r", ls=":", label="thesis: ~3 kg/s above 3 deg (Fig. 2.12b)")
+    ax.set_xlabel("wall friction angle phi_w [deg]")
+    ax.set_ylabel("q_m [kg/s]")
+    ax2 = ax.twinx()
+    ax2.plot(pw, mfi, "gs--", label="MFI")
+    ax2.axhline(0.3, color="g", ls=":", lw=0.8)
+    ax2.set_ylabel("mass flow index [-] (0.3: funnel below)")
+    ax2.set_ylim(0, 1)
+    ax.legend(loc="lower left", fontsize=8)
+    ax2.legend(loc="upper right", fontsize=8)
+    ax.set_title("W = 60 mm, mu = 30 deg")
+    ax.grid(alpha=0.3)
+    return {"phi_w_deg": pw.tolist(), "q_m_kg_s": q.tolist(), "mfi": mfi.tolist(),
+            "pattern": [cases[i].get("flow_pattern") for i in o],
+            "_figures": [_save(fig, figs / "wall_friction.png")]}
+
+
+def numerics(out, figs):
+    cases = _ok(_cases(out / "numerics"))
+    if not cases:
+        return None
+    res = {}
+    for c in cases:
+        r = c["_scenario"]["run"]
+        key = (f"safety_{r['time_step_safety']:g}" if r["settle_start"] == "geostatic"
+               else "unstressed_settle")
+        res[key] = {"q_m_kg_s": c["q_m_kg_s"], "steps": c["steps"], "wall_s": c["wall_s"]}
+    if "safety_0.7" in res and "safety_0.35" in res:
+        res["dt_change"] = res["safety_0.35"]["q_m_kg_s"] / res["safety_0.7"]["q_m_kg_s"] - 1
+    if "safety_0.7" in res and "unstressed_settle" in res:
+        res["settle_change"] = (res["unstressed_settle"]["q_m_kg_s"]
+                                / res["safety_0.7"]["q_m_kg_s"] - 1)
+    return res
+
+
+def _wcr(out, name):
+    f = out / name / "summary.json"
+    if not f.is_file():
+        return None
+    return json.loads(f.read_text())
+
+
+def critical_width(out, figs):
+    res = {}
+    fig, ax = _fig()
+    for name, mu in (("wcr_24.4", 24.4), ("wcr_30", 30.0), ("wcr_36", 36.0)):
+        s = _wcr(out, name)
+        if s is None:
+            continue
+        res[name] = {"mu_deg": mu, "w_cr_m": s["w_cr_m"], "tol_m": s["w_cr_tolerance_m"],
+                     "w_cr_extrapolated_m": s["w_cr_extrapolated_m"],
+                     "w_cr_extrapolated_stderr_m": s["w_cr_extrapolated_stderr_m"],
+                     "runs": len(s["runs"]), "wall_s": s["wall_s"]}
+        pts = [(r["width_m"], r["q_m_kg_s"], r["arching"]) for r in s["runs"]
+               if r["status"] == "ok"]
+        ww = np.array([p[0] for p in pts])
+        qq = np.array([p[1] for p in pts])
+        aa = np.array([p[2] for p in pts])
+        (line,) = ax.plot(1e3 * ww[~aa], qq[~aa], "o", label=f"mu = {mu:g} deg, flowing")
+        ax.plot(1e3 * ww[aa], qq[aa], "x", color=line.get_color(),
+                label=f"arching; W_cr = {1e3 * s['w_cr_m']:.1f} mm")
+    for name, h in (("wcr_24.4_h20", 0.02), ("wcr_24.4", 0.015), ("wcr_24.4_h10", 0.01)):
+        s = _wcr(out, name)
+        if s is not None:
+            res.setdefault("mesh", {})[f"{h:g}"] = s["w_cr_m"]
+    if not res:
+        return None
+    ax.axvline(20.5, color="r", ls=":", label="thesis W_cr = 20.5 mm (mu = 24.4 deg)")
+    ax.set_xlabel("outlet width W [mm]")
+    ax.set_ylabel("q_m [kg/s]")
+    ax.set_title("critical outlet width: dichotomy runs (thesis Fig. 3.4, 3.6b)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    res["_figures"] = [_save(fig, figs / "critical_width.png")]
+    return res
+
+
+def silo(out, figs):
+    f = out / "silo" / "summary.json"
+    if not f.is_file():
+        return None
+    s = json.loads(f.read_text())
+    if s.get("status") != "ok":
+        return {"status": s.get("status"), "error": s.get("error")}
+    t, m = _history(out / "silo")
+    fig, ax = _fig()
+    ax.plot(t, m, "b-")
+    ax.set_xlabel("time since opening [s]")
+    ax.set_ylabel("discharged mass m_t [kg]")
+    ax.set_title(f"flat silo, W = 70 mm: q_m = {s['q_m_kg_s']:.2f} kg/s, residual heap "
+                 f"{s.get('heap_angle_deg') or float('nan'):.0f} deg")
+    ax.grid(alpha=0.3)
+    return {"q_m_kg_s": s["q_m_kg_s"], "stages_kg_s": s["q_m_stages_kg_s"],
+            "heap_angle_deg": s.get("heap_angle_deg"), "stop_reason": s["stop_reason"],
+            "discharged_kg": s["discharged_kg"], "charge_kg": s["charge_kg"],
+            "_figures": [_save(fig, figs / "silo.png")]}
+
+
+def _curves(out, figs, name, key, label, title, fname):
+    cases = _ok(_cases(out / name))
+    if not cases:
+        return None
+    fig, ax = _fig()
+    res = {}
+    for c in sorted(cases, key=lambda c: _get(c, key)):
+        t, m = _history(c["_folder"])
+        v = _get(c, key)
+        ax.plot(t, m, label=f"{label} = {v:g}: {c['q_m_kg_s']:.2f} kg/s")
+        res[f"{v:g}"] = {"q_m_kg_s": c["q_m_kg_s"], "q_m_std_kg_s": c["q_m_std_kg_s"],
+                         "stages_kg_s": c["q_m_stages_kg_s"]}
+    ax.set_xlabel("time since opening [s]")
+    ax.set_ylabel("discharged mass m_t [kg]")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    res["_figures"] = [_save(fig, figs / fname)]
+    return res
+
+
+def _get(case, dotted):
+    table, k = dotted.split(".")
+    return case["_scenario"][table][k]
+
+
+def packing(out, figs):
+    return _curves(out, figs, "packing", "hopper.initial_density", "rho_i [kg/m3]",
+                   "30 kg charge, mu = 30 deg, W = 60 mm (thesis Fig. 3.7a)", "packing.png")
+
+
+def fill_mass(out, figs):
+    return _curves(out, figs, "fill_mass", "hopper.fill_mass", "M [kg]",
+                   "mu = 24.4 deg, W = 70 mm (thesis Fig. 3.9a)", "fill_mass.png")
+
+
+def particle_density(out, figs):
+    cases = _ok(_cases(out / "particle_density"))
+    if not cases:
+        return None
+    fig, ax = _fig()
+    res = {}
+    for params in sorted({c["params"] for c in cases}):
+        cs = sorted([c for c in cases if c["params"] == params],
+                    key=lambda c: _get(c, "hopper.outlet_width"))
+        W = np.array([_get(c, "hopper.outlet_width") for c in cs])
+        q = np.array([c["q_m_kg_s"] for c in cs])
+        ax.plot(1e3 * W, q, "o-", label=params)
+        res[params] = {"W_m": W.tolist(), "q_m_kg_s": q.tolist()}
+    ax.set_xlabel("outlet width W [mm]")
+    ax.set_ylabel("q_m [kg/s]")
+    ax.set_title("particle-density sets of Table 3.1, mu = 30 deg (thesis Fig. 3.8a)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    res["_figures"] = [_save(fig, figs / "particle_density.png")]
+    return res
+
+
+def mfi_chart(out, figs):
+    cases = _ok(_cases(out / "mfi_chart"))
+    cases = [c for c in cases if c.get("mfi") is not None]
+    if len(cases) < 3:
+        return None
+    from biomassfe.scenarios import plots
+
+    mu = np.array([_get(c, "hopper.half_angle_deg") for c in cases])
+    pw = np.array([_get(c, "hopper.wall_friction_deg") for c in cases])
+    mfi = np.array([c["mfi"] for c in cases])
+    p = plots.plot_chart(pw, mu, mfi, figs / "mfi_chart.png", xlabel="wall friction phi_w "
+                         "[deg]", ylabel="half angle mu [deg]", level=0.3,
+                         cbar_label="MFI [-]", title="mass flow index, W = 60 mm "
+                         "(thesis Fig. 4.4b)")
+    return {"points": [{"mu_deg": a, "phi_w_deg": b, "mfi": c} for a, b, c in
+                       zip(mu.tolist(), pw.tolist(), mfi.tolist(), strict=True)],
+            "_figures": [p]}
+
+
+def wcr_chart(out, figs):
+    pts = []
+    for d in sorted(out.glob("wcr_chart_mu*")):
+        s = _wcr(out, d.name)
+        if s is None:
+            continue
+        mu = float(d.name.split("_mu")[1].split("_")[0])
+        pw = float(d.name.split("_phiw")[1])
+        pts.append((mu, pw, s["w_cr_m"]))
+    if len(pts) < 3:
+        return None if not pts else {"points": pts}
+    from biomassfe.scenarios import plots
+
+    a = np.array(pts)
+    p = plots.plot_chart(a[:, 1], a[:, 0], 1e3 * a[:, 2], figs / "wcr_chart.png",
+                         xlabel="wall friction phi_w [deg]", ylabel="half angle mu [deg]",
+                         cbar_label="W_cr [mm]", title="critical outlet width (thesis "
+                         "Fig. 4.5b)")
+    return {"points": [{"mu_deg": m, "phi_w_deg": w, "w_cr_m": c} for m, w, c in pts],
+            "_figures": [p]}
+
+
+def throughput(out, figs):
+    from biomassfe.scenarios.design import fit_throughput
+
+    pts = []
+    for name in ("throughput", "friction_angle", "outlet_width"):
+        for c in _ok(_cases(out / name)):
+            sc = c["_scenario"]
+            mat = sc["material"]
+            pts.append({"W": sc["hopper"]["outlet_width"], "L": sc["hopper"]["axial_length"],
+                        "mu_deg": sc["hopper"]["half_angle_deg"],
+                        "phi_c_deg": mat.get("phi_c", 47.3), "rho_p": 430.0,
+                        "d50": mat.get("d50", 1e-3), "q": c["q_m_kg_s"]})
+    if len(pts) < 4:
+        return None
+    phis = {p["phi_c_deg"] for p in pts}
+    fit = fit_throughput(pts, fit=("a", "b", "c") if len(phis) > 1 else ("a", "b"),
+                         fixed=None if len(phis) > 1 else {"c": -0.43})
+    thesis = fit_throughput(pts, fit=())
+    fig, ax = _fig()
+    q = np.array([p["q"] for p in pts])
+    ax.plot(thesis.fitted, q, "rx", label=f"Eq. 4.5 (thesis a, b, c): MAPE {thesis.mape:.0f} %")
+    ax.plot(fit.fitted, q, "bo", mfc="none",
+            label=f"Eq. 4.2 refit: a = {fit.a:.3f}, b = {fit.b:.2f}, c = {fit.c:.2f}")
+    lim = [0, 1.1 * q.max()]
+    ax.plot(lim, lim, "k-", lw=0.8)
+    ax.set_xlabel("predicted q_m [kg/s]")
+    ax.set_ylabel("simulated q_m [kg/s]")
+    ax.set_title(f"throughput, {len(pts)} runs (thesis Eq. 4.2 / 4.5, Fig. 4.6)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return {"n": len(pts), "a": fit.a, "b": fit.b, "c": fit.c,
+            "a_stderr": fit.a_stderr, "b_stderr": fit.b_stderr, "c_stderr": fit.c_stderr,
+            "rmse_kg_s": fit.rmse, "mape_percent": fit.mape, "r2": fit.r2,
+            "eq_4_5_mape_percent": thesis.mape, "eq_4_5_rmse_kg_s": thesis.rmse,
+            "points": pts, "_figures": [_save(fig, figs / "throughput_fit.png")]}
+
+
+def moisture(out, figs):
+    cases = _ok(_cases(out / "moisture"))
+    if not cases:
+        return None
+    cases = sorted(cases, key=lambda c: c["moisture_content"])
+    mc = np.array([c["moisture_content"] for c in cases])
+    q = np.array([c["q_m_kg_s"] for c in cases])
+    qs = np.array([c["effective_solid_q_m_kg_s"] for c in cases])
+    fig, ax = _fig()
+    ax.plot(100 * mc, q, "bo-", label="total q_m")
+    ax.plot(100 * mc, qs, "gs-", label="effective solid flux q_m / (1 + MC) (Eq. 6.3)")
+    ax.axvline(30, color="k", ls=":", label="fibre saturation point (30 %)")
+    ax.set_xlabel("moisture content [%]")
+    ax.set_ylabel("q_m [kg/s]")
+    ax.set_title("mu = 45 deg, W = 60 mm, no-slip walls (thesis Fig. 6.6c-d)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return {"moisture_content": mc.tolist(), "q_m_kg_s": q.tolist(),
+            "effective_solid_q_m_kg_s": qs.tolist(),
+            "q_V_m3_s": [c.get("q_V_m3_s") for c in cases],
+            "effective_solid_q_V_m3_s": [c.get("effective_solid_q_V_m3_s") for c in cases],
+            "_figures": [_save(fig, figs / "moisture.png")]}
+
+
+SECTIONS = [
+    ("outlet_width", outlet_width), ("mesh", mesh), ("mohr_coulomb", mohr_coulomb),
+    ("wall_friction", wall_friction), ("numerics", numerics),
+    ("critical_width", critical_width), ("silo", silo), ("packing", packing),
+    ("fill_mass", fill_mass), ("particle_density", particle_density),
+    ("mfi_chart", mfi_chart), ("wcr_chart", wcr_chart), ("throughput", throughput),
+    ("moisture", moisture),
+]
+
+

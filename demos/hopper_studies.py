@@ -1,0 +1,113 @@
+"""The hopper studies of the thesis (chapters 2.5, 3, 4, 6), run with this project's solver.
+
+Runs every sweep and critical-width search behind ``docs/hopper.md`` into ``--out`` (finished
+cases are skipped, so the script continues where it stopped), then draws the comparison
+figures and writes ``numbers.json`` with every figure quoted in the write-up::
+
+    mpirun -n 2 .venv/bin/python demos/hopper_studies.py --out runs/studies      # everything
+    .venv/bin/python demos/hopper_studies.py --out runs/studies --only outlet_width,mesh
+    .venv/bin/python demos/hopper_studies.py --out runs/studies --report-only --docs docs/img
+
+On two cores the whole set takes about an hour and a half.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SC = HERE / "scenarios"
+
+#: name -> ("sweep", sweep file) or ("wcr", scenario file, overrides)
+STUDIES = {
+    "outlet_width": ("sweep", "sweep_outlet_width.toml"),
+    "mesh": ("sweep", "sweep_mesh.toml"),
+    "mohr_coulomb": ("sweep", "sweep_mohr_coulomb.toml"),
+    "wall_friction": ("sweep", "sweep_wall_friction.toml"),
+    "numerics": ("sweep", "sweep_numerics.toml"),
+    "wcr_24.4": ("wcr", "arching_hopper.toml", []),
+    "silo": ("run", "flat_silo.toml", []),
+    "packing": ("sweep", "sweep_packing.toml"),
+    "fill_mass": ("sweep", "sweep_fill_mass.toml"),
+    "throughput": ("sweep", "sweep_throughput.toml"),
+    "friction_angle": ("sweep", "sweep_friction_angle.toml"),
+    "moisture": ("sweep", "sweep_moisture.toml"),
+    "particle_density": ("sweep", "sweep_particle_density.toml"),
+    "mfi_chart": ("sweep", "sweep_mfi_chart.toml"),
+    "wcr_30": ("wcr", "arching_hopper.toml", ["hopper.half_angle_deg=30.0"]),
+    "wcr_36": ("wcr", "arching_hopper.toml", ["hopper.half_angle_deg=36.0"]),
+    "wcr_24.4_h20": ("wcr", "arching_hopper.toml", ["hopper.cell_size=0.02"]),
+    "wcr_24.4_h10": ("wcr", "arching_hopper.toml", ["hopper.cell_size=0.01"]),
+}
+#: the W_cr design chart (thesis Fig. 4.5b): a search per (mu, phi_w)
+WCR_CHART = [(mu, pw) for mu in (24.4, 36.0, 45.0) for pw in (8.5, 20.0, 30.0)]
+for _mu, _pw in WCR_CHART:
+    STUDIES[f"wcr_chart_mu{_mu:g}_phiw{_pw:g}"] = (
+        "wcr", "arching_hopper.toml", [f"hopper.half_angle_deg={_mu!r}",
+                                       f"hopper.wall_friction_deg={_pw!r}"])
+
+
+def run_studies(out: Path, names: list[str], comm) -> None:
+    from biomassfe.scenarios import config
+    from biomassfe.scenarios.runner import RunFailed, run
+    from biomassfe.scenarios.sweep import run_sweep
+    from biomassfe.scenarios.wcr import critical_width
+
+    for name in names:
+        kind, file, *rest = STUDIES[name]
+        folder = out / name
+        if comm.rank == 0:
+            print(f"== {name}", file=sys.stderr, flush=True)
+        if kind == "sweep":
+            run_sweep(SC / file, folder, progress=False, comm=comm)
+        elif kind == "wcr":
+            if (folder / "summary.json").is_file():
+                continue
+            try:
+                critical_width(SC / file, folder, overrides=rest[0], comm=comm)
+            except RuntimeError as exc:
+                if comm.rank == 0:
+                    (folder / "failed.txt").write_text(str(exc) + "\n")
+                    print(f"   {name}: {exc}", file=sys.stderr, flush=True)
+        else:
+            if comm.rank == 0 and not (folder / "summary.json").is_file():
+                sc = config.load(SC / file, rest[0] + ["output.render=true"])
+                from mpi4py import MPI
+
+                try:
+                    run(sc, folder, overwrite=True, progress=False, comm=MPI.COMM_SELF,
+                        quiet=True)
+                except RunFailed as exc:
+                    print(f"   {name}: {exc}", file=sys.stderr, flush=True)
+            comm.barrier()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("runs/studies"))
+    ap.add_argument("--only", default="", help="comma-separated study names")
+    ap.add_argument("--report-only", action="store_true", help="no runs, only the report")
+    ap.add_argument("--docs", type=Path, default=None, help="also copy the figures here")
+    args = ap.parse_args(argv)
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    names = [n for n in args.only.split(",") if n] or list(STUDIES)
+    unknown = set(names) - set(STUDIES)
+    if unknown:
+        print(f"unknown studies {sorted(unknown)}; known: {', '.join(STUDIES)}")
+        return 2
+    if not args.report_only:
+        run_studies(args.out, names, comm)
+    if comm.rank == 0:
+        from hopper_report import report  # noqa: E402  (this folder)
+
+        report(args.out, args.docs)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(HERE))
+    sys.exit(main())
