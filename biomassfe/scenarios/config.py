@@ -83,7 +83,7 @@ def describe(meta: Mapping) -> str:
     lo, hi = meta.get("lo"), meta.get("hi")
     left = "(" if meta.get("lo_open", True) else "["
     right = ")" if meta.get("hi_open", True) else "]"
-    unit = f" {meta['unit']}" if meta.get("unit") else ""
+    unit = f" {meta['unit']}" if meta.get("unit") not in (None, "", "-") else ""
     lo_s = "-inf" if lo is None else f"{lo:g}"
     hi_s = "inf" if hi is None else f"{hi:g}"
     rng = f"{left}{lo_s}, {hi_s}{right}"
@@ -228,8 +228,9 @@ class RunTable:
                             "zero stress with gravity ramped on")
     discharge_time: float = key(10.0, lo=0.0, hi=1000.0, unit="s", doc="longest discharge "
                                 "after the outlet opens")
-    stop_on_arching: bool = key(True, kind=bool, doc="stop when the outlet has arched "
-                                "(q below a tenth of Eq. 4.5 over arching_window)")
+    stop_on_arching: bool = key(True, kind=bool, doc="stop when the outlet has arched: over "
+                                "arching_window the rate fell below a tenth of Eq. 4.5 with "
+                                "material still over the outlet")
     arching_window: float = key(1.0, lo=0.0, hi=100.0, unit="s", doc="window of the "
                                 "arching and stopped-flow checks")
     stop_when_decided: bool = key(False, kind=bool, doc="stop as soon as the arching "
@@ -237,8 +238,8 @@ class RunTable:
     stop_when_empty: float = key(0.01, lo=0.0, hi=1.0, lo_open=False, unit="-",
                                  doc="stop when less than this fraction of the charge is left "
                                  "(0: never)")
-    stop_when_stopped: bool = key(True, kind=bool, doc="stop when the flow has stopped after "
-                                  "flowing (a silo's residual heap)")
+    stop_when_stopped: bool = key(True, kind=bool, doc="stop when the flow has stopped with "
+                                  "the outlet clear (a silo's residual heap)")
     time_step_safety: float = key(0.7, lo=0.0, hi=1.0, hi_open=False, unit="-",
                                   doc="fraction of the stable time step")
     remesh_min_angle_deg: float = key(15.0, lo=0.0, hi=40.0, unit="deg", doc="remesh when a "
@@ -273,8 +274,8 @@ class OutputTable:
 
 #: geometry tables: name -> dataclass (the kind of the scenario)
 GEOMETRIES: dict[str, type] = {"hopper": HopperTable}
-TABLES: dict[str, type] = {"material": MaterialTable, "run": RunTable, "output": OutputTable,
-                           **GEOMETRIES}
+TABLES: dict[str, type] = {"material": MaterialTable, **GEOMETRIES, "run": RunTable,
+                           "output": OutputTable}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -393,8 +393,18 @@ class HopperDischarge:
         return out_w, out_c
 
     # ------------------------------------------------------------------ stop rules
-    def should_stop(self) -> str | None:
-        """A reason to end the discharge now, or None."""
+    def should_stop(self, solver) -> str | None:
+        """A reason to end the discharge now, or None (collective: every rank decides the
+        same from reduced samples).
+
+        * ``"empty"``: less than ``stop_when_empty`` of the charge is left;
+        * ``"arching"``: over ``arching_window`` the rate fell below a tenth of the flowing
+          reference while material still covers the outlet (sec. 3.3.2);
+        * ``"stopped"``: the flow has stopped with the outlet clear (a silo's residual heap
+          on its floor, sec. 3.3.1);
+        * ``"flowing"``: with ``stop_when_decided``, the rate stayed above a tenth of the
+          reference over a window: the verdict is clear.
+        """
         from .metrics import flow_has_stopped
 
         s, r = self.samples, self.run_opts
@@ -409,16 +419,24 @@ class HopperDischarge:
         if t[-1] < 1.5 * w:
             return None
         ref = self.arching_reference()
-        if r.stop_on_arching and m[-1] < 0.5 * self._m0 and \
-                flow_has_stopped(t, m, window=w, rate=ref / 10.0):
-            return "arching" if m[-1] < 0.1 * self._m0 else "stopped"
-        if r.stop_when_stopped and m[-1] > 0.05 * self._m0 and \
-                flow_has_stopped(t, m, window=w, rate=0.01 * ref):
-            return "stopped"
-        if r.stop_when_decided and t[-1] >= 2.0 * w and \
-                not flow_has_stopped(t, m, window=w, rate=ref / 10.0):
+        slow = flow_has_stopped(t, m, window=w, rate=ref / 10.0)
+        if slow and (r.stop_on_arching or r.stop_when_stopped):
+            covered = self.outlet_covered(solver)
+            if covered and r.stop_on_arching:
+                return "arching"
+            if not covered and r.stop_when_stopped:
+                return "stopped"
+        if r.stop_when_decided and t[-1] >= 2.0 * w and not slow:
             return "flowing"
         return None
+
+    def outlet_covered(self, solver) -> bool:
+        """Material lies over the outlet: a cell centroid within the outlet's width and less
+        than two outlet cells above its plane (collective)."""
+        c = solver.centroid
+        over = (np.abs(c[:, 0]) < 0.5 * self.W) & (c[:, 1] >= self.y_outlet - 0.5 * self.h_out) \
+            & (c[:, 1] < self.y_outlet + 2.0 * self.h_out)
+        return bool(solver.dmesh.allreduce(int(over.sum())) > 0)
 
     # ------------------------------------------------------------------ results
     def summary(self, solver, stop_reason: str) -> tuple[dict, dict]:
@@ -440,9 +458,14 @@ class HopperDischarge:
             win = metrics.SteadyFlow(t0=float(t[sel][0]), t1=float(t[-1]), q=float(q),
                                      q_std=float(rates.std()), r2=float("nan"),
                                      n=int(sel.sum()), m0=float(m0 + q * t[sel][0]))
+        elif stop_reason == "stopped" and np.count_nonzero(t <= t[-1] - w) >= 5:
+            # a silo that has run down to its residual heap: the rate while it flowed
+            sel = t <= t[-1] - w
+            win = metrics.steady_window(t[sel], m[sel])
         else:
-            win = metrics.steady_window(t, m, min_duration=min(w, 0.5 * float(t[-1])))
-        arching = stop_reason == "arching" or bool(metrics.is_arching(win.q, arch_ref))
+            win = metrics.steady_window(t, m)
+        arching = stop_reason == "arching" or (
+            stop_reason != "stopped" and bool(metrics.is_arching(win.q, arch_ref)))
         out = {
             "q_m_kg_s": win.q,
             "q_m_window_s": [win.t0, win.t1],

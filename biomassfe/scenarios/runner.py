@@ -239,7 +239,7 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
                 if solver.t >= next_sample - 1e-12:
                     exp.sample(solver)
                     next_sample += r.record_every
-                    reason = exp.should_stop()
+                    reason = exp.should_stop(solver)
                     if reason:
                         stop_reason = reason
                         break

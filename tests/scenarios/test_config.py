@@ -156,3 +156,8 @@ def test_reference_lists_every_key():
         for f in __import__("dataclasses").fields(cls):
             if not f.metadata.get("internal"):
                 assert f"`{f.name}`" in text
+
+
+def test_the_docs_list_every_key_as_the_code_declares_it():
+    docs = (DEMOS.parents[1] / "docs" / "scenarios.md").read_text()
+    assert config.reference() in docs, "regenerate the key tables of docs/scenarios.md"
