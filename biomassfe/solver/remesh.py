@@ -25,6 +25,7 @@ loads, sinks, time, step, discharged mass and history carry over.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -189,6 +190,54 @@ def untangle_loop(xy: np.ndarray, tags: np.ndarray) -> tuple[np.ndarray, np.ndar
     return xy, tags
 
 
+def _loop_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Smallest distance between the vertices of one closed loop and the segments of the
+    other, both ways (0 where they cross)."""
+    best = math.inf
+    for p, q in ((a, b), (b, a)):
+        d = _segment_distances_to(p, q)
+        best = min(best, float(d.min()))
+    for i in range(len(a)):
+        for j in range(len(b)):
+            if _crossing(a[i], a[(i + 1) % len(a)], b[j], b[(j + 1) % len(b)]) is not None:
+                return 0.0
+    return best
+
+
+def _segment_distances_to(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
+    """``(len(points),)`` distance of each point to the nearest segment of a closed loop."""
+    a = loop
+    b = np.roll(loop, -1, axis=0)
+    ab = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    ap = points[:, None, :] - a[None, :, :]
+    t = np.clip(np.einsum("ijk,jk->ij", ap, ab) / L2[None, :], 0.0, 1.0)
+    closest = a[None, :, :] + t[..., None] * ab[None, :, :]
+    return np.linalg.norm(points[:, None, :] - closest, axis=2).min(axis=1)
+
+
+def separate_loops(polys: list, tags: list, gap: float) -> tuple[list, list]:
+    """Drop the smaller of two boundary loops that touch or come closer than ``gap``: a void
+    that has reached the boundary (the hole is filled) or a crumb of material that has come
+    off (it goes; the remesh's mass correction keeps the total). Loops that keep apart are
+    left alone."""
+    polys, tags = list(polys), list(tags)
+    changed = True
+    while changed and len(polys) > 1:
+        changed = False
+        areas = [abs(_loop_area(np.asarray(p))) for p in polys]
+        for i in range(len(polys)):
+            for j in range(i + 1, len(polys)):
+                if _loop_distance(np.asarray(polys[i]), np.asarray(polys[j])) < gap:
+                    k = i if areas[i] < areas[j] else j
+                    del polys[k], tags[k]
+                    changed = True
+                    break
+            if changed:
+                break
+    return polys, tags
+
+
 def _min_altitude(mesh: TriMesh) -> float:
     p = mesh.points[mesh.cells]
     a2 = np.abs(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
@@ -200,8 +249,9 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
                        gap: float, smoothing: int | None = None) -> TriMesh:
     """Mesh the boundary of ``old`` again (:func:`meshes.mesh_polygon`). The boundary is kept
     as it is unless that fails (it folds onto itself) or leaves a cell thinner than ``gap``;
-    then :func:`untangle_loop` cuts the folds of a boundary that crosses itself and
-    :func:`clean_loop` the thin features, with a gap doubling up to ``8 gap``."""
+    then :func:`untangle_loop` cuts the folds of a boundary that crosses itself,
+    :func:`clean_loop` the thin features and :func:`separate_loops` a loop that touches
+    another, with a gap doubling up to ``8 gap``."""
     loops = meshes.boundary_polylines(old)
     trial_gaps = [0.0, gap, 2 * gap, 4 * gap, 8 * gap]
     for attempt, g in enumerate(trial_gaps):
@@ -212,6 +262,8 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
             cxy, ct = clean_loop(xy, t, g) if g > 0 else (xy, t)
             polys.append(cxy)
             tags.append(ct)
+        if g > 0:
+            polys, tags = separate_loops(polys, tags, g)
         last = attempt == len(trial_gaps) - 1
         try:
             new = meshes.mesh_polygon(polys, tags, h, loops.names, loops.axisymmetric,

@@ -30,3 +30,15 @@ def test_a_simple_loop_is_left_alone():
     xy = np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
     out, t = untangle_loop(xy, np.arange(4))
     assert np.array_equal(out, xy) and t.tolist() == [0, 1, 2, 3]
+
+
+def test_a_loop_touching_another_is_dropped_the_larger_kept():
+    from biomassfe.solver.remesh import separate_loops
+
+    big = np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
+    crumb = np.array([[1.0, 0.4], [1.1, 0.4], [1.1, 0.5], [1.0, 0.5]])  # touches big's side
+    far = np.array([[3.0, 0], [3.2, 0], [3.2, 0.2], [3.0, 0.2]])
+    polys, tags = separate_loops([crumb, big, far], [np.zeros(4)] * 3, gap=1e-3)
+    assert len(polys) == 2
+    assert any(np.array_equal(p, big) for p in polys)
+    assert any(np.array_equal(p, far) for p in polys)
