@@ -173,6 +173,9 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
         comm = MPI.COMM_WORLD
     out = Path(out)
     exp = experiment(sc)  # validates material and geometry before any folder is touched
+    if comm.size > 1:
+        # the solver distributes rank 0's mesh; every rank must hold the same tags and walls
+        exp.mesh = comm.bcast(exp.mesh if comm.rank == 0 else None, root=0)
     prepare_folder(out, resume=resume, overwrite=overwrite, comm=comm)
     rank0 = comm.rank == 0
     r = sc.run
