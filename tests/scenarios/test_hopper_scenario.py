@@ -186,3 +186,30 @@ def test_wcr_dichotomy_and_extrapolation_logic(tmp_path, monkeypatch):
     assert abs(s["w_cr_m"] - 0.0205) <= 5e-4 + 1e-12
     widths = [r["width_m"] for r in s["runs"]]
     assert 0.015 in widths and max(widths) < 0.07  # halved from the narrowest flowing one
+
+
+def test_ctrl_c_keeps_the_last_checkpoint_and_the_run_resumes(tmp_path, monkeypatch):
+    from biomassfe.solver.explicit import Solver
+
+    original = Solver.advance
+    calls = {"n": 0}
+
+    def interrupted(self, damping=0.0):
+        if getattr(self, "stage_name", "") == "discharge":
+            calls["n"] += 1
+            if calls["n"] == 500:  # in the discharge, after the settling checkpoint
+                raise KeyboardInterrupt
+        return original(self, damping)
+
+    monkeypatch.setattr(Solver, "advance", interrupted)
+    sc = config.load(DEMOS / "pilot_hopper.toml", COARSE + ["run.discharge_time=0.4"])
+    with pytest.raises(KeyboardInterrupt):
+        run(sc, tmp_path / "i", progress=False, quiet=True)
+    s = json.loads((tmp_path / "i" / "summary.json").read_text())
+    assert s["status"] == "interrupted" and "q_m_kg_s" not in s
+    assert (tmp_path / "i" / "checkpoint.npz").is_file()
+    monkeypatch.setattr(Solver, "advance", original)
+    done = run(sc, tmp_path / "i", resume=True, progress=False, quiet=True)
+    assert done["status"] == "ok"
+    assert done["discharge_time_s"] == pytest.approx(0.4, abs=0.02)
+    assert abs(done["mass_balance_error"]) < 5e-3
