@@ -235,6 +235,9 @@ class RunTable:
                                 "arching and stopped-flow checks")
     stop_when_decided: bool = key(False, kind=bool, doc="stop as soon as the arching "
                                   "verdict is clear either way (the critical-width search)")
+    decide_after: float = key(4.0, lo=0.0, hi=1000.0, unit="s", doc="with stop_when_decided: "
+                              "a hopper still flowing this long after opening counts as "
+                              "flowing (it may flow for a while and then arch)")
     stop_when_empty: float = key(0.01, lo=0.0, hi=1.0, lo_open=False, unit="-",
                                  doc="stop when less than this fraction of the charge is left "
                                  "(0: never)")

@@ -38,6 +38,7 @@ model.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -402,8 +403,8 @@ class HopperDischarge:
           reference while material still covers the outlet (sec. 3.3.2);
         * ``"stopped"``: the flow has stopped with the outlet clear (a silo's residual heap
           on its floor, sec. 3.3.1);
-        * ``"flowing"``: with ``stop_when_decided``, the rate stayed above a tenth of the
-          reference over a window: the verdict is clear.
+        * ``"flowing"``: with ``stop_when_decided``, still flowing ``decide_after`` seconds
+          after the opening (a hopper may flow for a while and then arch).
         """
         from .metrics import flow_has_stopped
 
@@ -426,16 +427,16 @@ class HopperDischarge:
                 return "arching"
             if not covered and r.stop_when_stopped:
                 return "stopped"
-        if r.stop_when_decided and t[-1] >= 2.0 * w and not slow:
+        if r.stop_when_decided and t[-1] >= r.decide_after and not slow:
             return "flowing"
         return None
 
     def outlet_covered(self, solver) -> bool:
-        """Material lies over the outlet: a cell centroid within the outlet's width and less
-        than two outlet cells above its plane (collective)."""
+        """Material lies over the outlet: a cell centroid within the outlet's width anywhere
+        above its plane (an arch may stand well above the outlet; a silo's residual heap
+        leaves that column clear). Collective."""
         c = solver.centroid
-        over = (np.abs(c[:, 0]) < 0.5 * self.W) & (c[:, 1] >= self.y_outlet - 0.5 * self.h_out) \
-            & (c[:, 1] < self.y_outlet + 2.0 * self.h_out)
+        over = (np.abs(c[:, 0]) < 0.5 * self.W) & (c[:, 1] >= self.y_outlet)
         return bool(solver.dmesh.allreduce(int(over.sum())) > 0)
 
     # ------------------------------------------------------------------ results
@@ -449,25 +450,25 @@ class HopperDischarge:
         ref = self.reference
         arch_ref = self.arching_reference()
         w = self.run_opts.arching_window
-        if stop_reason == "arching":
-            # the rate after the start-up spill: the last window, the thesis's "almost zero"
-            sel = t >= t[-1] - w
-            q, m0 = np.polyfit(t[sel], m[sel], 1)
-            rates = np.diff(m[sel]) / np.diff(t[sel])
-            q = max(float(q), 0.0)  # a flat record: the fit's round-off, not a negative flow
-            win = metrics.SteadyFlow(t0=float(t[sel][0]), t1=float(t[-1]), q=float(q),
-                                     q_std=float(rates.std()), r2=float("nan"),
-                                     n=int(sel.sum()), m0=float(m0 + q * t[sel][0]))
+        final = self._last_window(t, m, w)
+        # arched: at the end the rate is below a tenth of the flowing reference with material
+        # over the outlet (sec. 3.3.2), whether it never flowed or flowed and then stopped
+        arching = stop_reason == "arching" or bool(
+            stop_reason not in ("empty", "stopped") and t[-1] >= 1.5 * w
+            and metrics.is_arching(final.q, arch_ref) and self.outlet_covered(solver))
+        if arching:
+            win = final  # the thesis's "almost zero" rate
         elif stop_reason == "stopped" and np.count_nonzero(t <= t[-1] - w) >= 5:
             # a silo that has run down to its residual heap: the rate while it flowed
             sel = t <= t[-1] - w
             win = metrics.steady_window(t[sel], m[sel])
         else:
             win = metrics.steady_window(t, m)
-        arching = stop_reason == "arching" or (
-            stop_reason != "stopped" and bool(metrics.is_arching(win.q, arch_ref)))
+        if win.q < 0.0:  # a flat record: the fit's round-off, not a negative flow
+            win = dataclasses.replace(win, q=0.0)
         out = {
             "q_m_kg_s": win.q,
+            "q_m_final_kg_s": final.q,
             "q_m_window_s": [win.t0, win.t1],
             "q_m_std_kg_s": win.q_std,
             "arching": arching,
@@ -526,6 +527,20 @@ class HopperDischarge:
                 out["effective_solid_q_V_m3_s"] = float(metrics.effective_solid_volume(
                     out["q_V_m3_s"], win.q, mc))
         return out, extras
+
+    @staticmethod
+    def _last_window(t, m, w):
+        """The least-squares rate over the last ``w`` seconds of the record."""
+        from . import metrics
+
+        sel = t >= t[-1] - w
+        if sel.sum() < 2:
+            sel[-2:] = True
+        q, m0 = np.polyfit(t[sel], m[sel], 1)
+        rates = np.diff(m[sel]) / np.diff(t[sel])
+        return metrics.SteadyFlow(t0=float(t[sel][0]), t1=float(t[-1]), q=max(float(q), 0.0),
+                                  q_std=float(rates.std()), r2=float("nan"), n=int(sel.sum()),
+                                  m0=float(m0 + q * t[sel][0]))
 
     def heap_angle(self, solver) -> float | None:
         """Slope of the residual heap's free surface in a silo (deg from horizontal), from the

@@ -90,7 +90,7 @@ def prepare_folder(out: Path, *, resume: bool, overwrite: bool, comm=None) -> No
 
 
 def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
         return o.item()
     if isinstance(o, np.ndarray):
         return o.tolist()

@@ -5,9 +5,11 @@ Two methods, as in thesis sec. 3.2.3 and 3.4.1:
 * **Dichotomy.** Runs at two widths, one arching and one flowing (the bracket is widened until
   it holds), then narrowed until the arching and flowing widths are within ``2 tol``; W_cr is
   their mean with ``+- tol``. A run is *arching* when its rate is more than ten times below
-  the flowing reference (Eq. 4.5; sec. 3.3.2). Each bracketing run stops as soon as its verdict
-  is clear (``run.stop_when_decided``). With K MPI ranks each round tries K widths at once,
-  evenly spaced inside the bracket (a (K+1)-section).
+  the flowing reference (Eq. 4.5; sec. 3.3.2) with material over the outlet. Each bracketing
+  run stops as soon as it has arched, or as flowing once it has flowed for
+  ``run.decide_after`` seconds (``run.stop_when_decided``; the thesis held each opening 30 s in
+  the experiment, and its simulations ran about 10 s). With K MPI ranks each round tries K
+  widths at once, evenly spaced inside the bracket (a (K+1)-section).
 * **Extrapolation.** Full runs at flowing widths (default 1.5, 2, 2.5 and 3 times the dichotomy
   W_cr), a least-squares line through (W, q_m), and its intersection with the W axis.
 
@@ -154,13 +156,23 @@ def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
     ws = [w for w in ws if w < w_max]
     ext = evaluate(ws, "extrapolation", decided=False)
     flowing = [r for r in ext if not r["arching"]]
-    w_ext, w_err = None, None
+    w_ext, w_err, note = None, None, None
     if len(flowing) >= 2:
-        w_ext, w_err = critical_width_by_extrapolation(
-            np.array([r["width_m"] for r in flowing]), np.array([r["q_m_kg_s"] for r in flowing]))
-        say(f"[wcr] extrapolated: W_cr = {1e3 * w_ext:.2f} +- {1e3 * w_err:.2f} mm")
+        try:
+            w_ext, w_err = critical_width_by_extrapolation(
+                np.array([r["width_m"] for r in flowing]),
+                np.array([r["q_m_kg_s"] for r in flowing]))
+            say(f"[wcr] extrapolated: W_cr = {1e3 * w_ext:.2f} +- {1e3 * w_err:.2f} mm")
+        except ValueError as exc:
+            note = f"no extrapolation: {exc}"
+    else:
+        note = (f"no extrapolation: {len(flowing)} of {len(ext)} extrapolation runs flowed "
+                "(at least 2 needed)")
+    if note:
+        say(f"[wcr] {note}")
     summary = {"w_cr_m": w_cr, "w_cr_tolerance_m": 0.5 * (hi - lo), "w_cr_bounds_m": [lo, hi],
                "w_cr_extrapolated_m": w_ext, "w_cr_extrapolated_stderr_m": w_err,
+               "extrapolation_note": note,
                "tol_m": tol, "ranks": size, "wall_s": time.perf_counter() - t0,
                "scenario": str(path), "overrides": list(overrides), "runs": runs}
     if rank == 0:
