@@ -276,12 +276,14 @@ class HopperDischarge:
 
         return velocity
 
-    def solver_kwargs(self, t_open: float | None = None, failure_path=None) -> dict:
+    def solver_kwargs(self, failure_path=None) -> dict:
+        """The Solver's walls, fixes, sinks and options (the gate open from ``t_open`` on once
+        the discharge has started: a restart rebuilds them)."""
         from biomassfe.solver import SinkLine
         from biomassfe.solver.explicit import SolverOptions
         from biomassfe.solver.walls import SideWalls
 
-        walls, fixes = self.walls(t_open)
+        walls, fixes = self.walls(self.t_open)
         side = None
         if self.g.side_wall_friction_deg > 0.0:
             side = SideWalls(self.g.side_wall_friction_deg, self.g.axial_length)
@@ -301,7 +303,7 @@ class HopperDischarge:
         stress = 0.0 if unstressed else self.initial_stress()
         gravity = (0.0, 0.0) if unstressed else (0.0, -G)
         return Solver(self.mesh, self.material.model, stress=stress, void_ratio=self.e0,
-                      gravity=gravity, comm=comm, **self.solver_kwargs(None, failure_path))
+                      gravity=gravity, comm=comm, **self.solver_kwargs(failure_path))
 
     def phases(self):
         """``[(name, Stage)]``: settle, then discharge (the gate released)."""
@@ -319,10 +321,30 @@ class HopperDischarge:
         discharge = Stage("discharge", r.discharge_time, release=("gate",))
         return [("settle", settle), ("discharge", discharge)]
 
-    def on_open(self, solver) -> None:
-        """Called when the discharge phase starts (the outlet opens)."""
-        self.t_open = solver.t
-        self._m0 = self.factor * solver.total_mass()
+    def on_phase(self, name: str, solver) -> None:
+        """Called when a phase starts; the discharge's start opens the outlet."""
+        if name == "discharge":
+            self.t_open = solver.t
+            self._m0 = self.factor * solver.total_mass()
+
+    @property
+    def main_t0(self) -> float | None:
+        """When the measured phase (the discharge) began; sample times count from it."""
+        return self.t_open
+
+    @property
+    def mirror(self) -> bool:
+        """Pictures mirror the half model."""
+        return bool(self.g.half)
+
+    def state(self) -> dict:
+        """What a checkpoint keeps of the experiment (beside the solver's state)."""
+        return {"t_open": self.t_open, "m0": getattr(self, "_m0", None)}
+
+    def restore(self, data: dict) -> None:
+        self.t_open = data.get("t_open")
+        if data.get("m0") is not None:
+            self._m0 = data["m0"]
 
     # ------------------------------------------------------------------ sampling
     def sample(self, solver) -> None:

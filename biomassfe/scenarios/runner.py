@@ -140,7 +140,8 @@ class _Checkpointer:
     def due(self, t: float) -> bool:
         return self.every > 0 and self.next is not None and t >= self.next
 
-    def save(self, solver, phase: str, phase_t0: float) -> None:
+    def save(self, solver, phase: str, phase_t0: float | None) -> None:
+        """Checkpoint inside ``phase`` (started at ``phase_t0``), or at its start (None)."""
         from biomassfe.solver.checkpoint import save_checkpoint
 
         save_checkpoint(solver, self.out / "checkpoint.npz")
@@ -149,8 +150,7 @@ class _Checkpointer:
             (self.out / "samples.part.npz").replace(self.out / "samples.npz")
             write_json(self.out / "state.json", {
                 "phase": phase, "phase_t0": phase_t0, "time": solver.t,
-                "t_open": self.exp.t_open, "m0": getattr(self.exp, "_m0", None),
-                "remeshes": solver.remeshes})
+                "experiment": self.exp.state(), "remeshes": solver.remeshes})
         self.next = solver.t + self.every if self.every > 0 else None
 
 
@@ -194,15 +194,13 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
         state = json.loads((out / "state.json").read_text())
         names = [n for n, _ in phases]
         start_phase = names.index(state["phase"])
-        exp.t_open = state["t_open"]
-        if state.get("m0") is not None:
-            exp._m0 = state["m0"]
+        exp.restore(state["experiment"])
         solver = restart(out / "checkpoint.npz", exp.material.model, comm=comm,
-                         **exp.solver_kwargs(exp.t_open, failure))
-        if exp.t_open is not None:
+                         **exp.solver_kwargs(failure))
+        if exp.main_t0 is not None:
             with np.load(out / "samples.npz") as data:
                 exp.samples = type(exp.samples).from_arrays(data)
-            exp.samples.truncate(solver.t - exp.t_open)
+            exp.samples.truncate(solver.t - exp.main_t0)
         phase_t0 = state["phase_t0"]
         say(f"resuming {sc.name or 'run'} at t = {solver.t:.4g} s ({state['phase']})")
     else:
@@ -219,8 +217,7 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
             name, stage = phases[k]
             if phase_t0 is None or k > start_phase:
                 phase_t0 = solver.t
-            if name == main and exp.t_open is None:
-                exp.on_open(solver)
+                exp.on_phase(name, solver)
             done = solver.t - phase_t0
             remaining = stage.duration - done
             if remaining <= 0:
@@ -254,10 +251,10 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
             bar.close(f"done at t = {solver.t - phase_t0:.4g} s ({solver.step} steps, "
                       f"{time.perf_counter() - wall0:.1f} s wall)")
             if not is_main:
-                ckpt.save(solver, phases[k + 1][0] if k + 1 < len(phases) else name,
-                          solver.t)
+                # at the start of the next phase (not begun: on resume it begins afresh)
+                ckpt.save(solver, phases[k + 1][0], None)
                 phase_t0 = None
-        if not exp.samples.t or exp.samples.t[-1] < solver.t - exp.t_open - 1e-12:
+        if not exp.samples.t or exp.samples.t[-1] < solver.t - exp.main_t0 - 1e-12:
             exp.sample(solver)
         if fields is not None:
             fields.write(solver)
@@ -303,9 +300,9 @@ def _render(exp, out: Path, sc: Scenario, solver, say) -> None:
         return
     walls = exp.wall_segments(solver)
     times = list(sc.output.render_times) or None
-    if times is not None and exp.t_open is not None:
-        times = [exp.t_open + t for t in times]
-    mirror = bool(getattr(exp.g, "half", False))
+    if times is not None and exp.main_t0 is not None:
+        times = [exp.main_t0 + t for t in times]
+    mirror = exp.mirror
     render.render_fields(out / "fields", out / "pictures", times=times, mirror_x=mirror,
                          walls=walls, title=sc.name)
     if sc.output.animation:
