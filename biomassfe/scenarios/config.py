@@ -214,6 +214,84 @@ class HopperTable:
 
 
 @dataclasses.dataclass(frozen=True)
+class RampTable:
+    """``[ramp]``: the inclined plane of thesis chapter 5 (sec. 5.2.1, Fig. 5.1): a storage box
+    at the top of a ramp with a glued-particle (no-slip) base; the box's front wall is slid
+    up to open the gate h0. Plane strain: the section at the ramp's middle plane."""
+
+    angle_deg: float = key(34.0, lo=0.0, hi=90.0, lo_open=False, unit="deg",
+                           doc="ramp inclination theta from the horizontal (29.5-40 deg tested)")
+    gate_opening_m: float = key(0.31, lo=0.0, unit="m", doc="gate opening h0 perpendicular to "
+                                "the ramp (0.25-0.35 m tested; at most box_height)")
+    ramp_length: float = key(1.22, lo=0.0, hi=100.0, unit="m", doc="ramp length from the gate")
+    box_height: float = key(0.915, lo=0.0, hi=10.0, unit="m", doc="storage box height")
+    box_width: float = key(0.3048, lo=0.0, hi=10.0, unit="m", doc="storage box length along "
+                           "the ramp (not in the thesis: 1 ft assumed)")
+    fill_height: float | None = key(optional=True, lo=0.0, unit="m", doc="material height in "
+                                    "the box along its walls (default: box_height)")
+    initial_density: float | None = key(optional=True, lo=0.0, unit="kg/m3",
+                                        doc="bulk density at charging")
+    initial_void_ratio: float | None = key(optional=True, lo=0.0, unit="-",
+                                           doc="void ratio at charging")
+    initial_packing: float | None = key(optional=True, lo=0.0, hi=1.5, lo_open=False,
+                                        unit="-", doc="relative packing xi = (e - e_d0) / "
+                                        "(e_c0 - e_d0) at charging; default 0.5")
+    base_contact: str = key("no_slip", kind=str, choices=("no_slip", "coulomb"),
+                            doc="the ramp and box floor: glued particles (no slip, sec. "
+                            "5.2.1) or Coulomb friction at base_friction_deg")
+    base_friction_deg: float = key(30.0, lo=0.0, hi=90.0, lo_open=False, unit="deg",
+                                   doc="friction of the floor with base_contact = coulomb")
+    box_wall_friction_deg: float = key(0.0, lo=0.0, hi=90.0, lo_open=False, unit="deg",
+                                       doc="friction of the box walls (0: the normal velocity "
+                                       "only, as the thesis's model constrained them)")
+    cell_size: float = key(0.02, lo=0.0, hi=0.2, unit="m", doc="element size h")
+    gate_refinement: float = key(0.5, lo=0.0, hi=1.0, hi_open=False, unit="-",
+                                 doc="element size at the gate as a fraction of cell_size")
+    flow_stop_speed: float = key(0.005, lo=0.0, hi=1.0, unit="m/s", doc="the flow has stopped "
+                                 "when no node on the ramp moves faster than this")
+
+
+@dataclasses.dataclass(frozen=True)
+class IntruderTable:
+    """``[intruder]``: the axial intruder shear test of thesis sec. 2.4 (Fig. 2.7): rain-fall
+    fill to H in a cylinder, a preload sigma_v through the lid, the inner lid removed, a piston
+    in the base pushed up into the sample. Axisymmetric."""
+
+    preload_Pa: float = key(7500.0, lo=0.0, hi=1e6, lo_open=False, unit="Pa",
+                            doc="vertical stress sigma_v applied through the whole lid before "
+                            "the test (0-7.5 kPa in Fig. 2.8, 2.10)")
+    fill_height_m: float = key(0.095, lo=0.0, hi=2.0, unit="m", doc="sample height H after "
+                               "filling (95 mm in Fig. 2.8)")
+    container_radius: float = key(0.1778, lo=0.0, hi=5.0, unit="m", doc="inner radius of the "
+                                  "container (7 in)")
+    intruder_radius: float = key(0.0508, lo=0.0, hi=5.0, unit="m", doc="radius of the piston "
+                                 "intruder (2 in)")
+    lid_inner_radius: float = key(0.127, lo=0.0, hi=5.0, unit="m", doc="radius of the inner "
+                                  "lid (5 in)")
+    intrusion_m: float = key(0.04, lo=0.0, hi=1.0, unit="m", doc="how far the intruder goes "
+                             "up (40 mm)")
+    intruder_speed: float = key(0.02, lo=0.0, hi=1.0, unit="m/s", doc="intruder speed; the "
+                                "test's 10 mm/min is quasi-static, and docs/intruder.md shows "
+                                "the force does not change at this speed")
+    wall_friction_deg: float = key(15.0, lo=0.0, hi=90.0, lo_open=False, unit="deg",
+                                   doc="friction of the container, base, lid ring and intruder "
+                                   "(15 deg, sec. 2.4.3)")
+    initial_density: float | None = key(optional=True, lo=0.0, unit="kg/m3",
+                                        doc="bulk density of the rain-fall fill")
+    initial_void_ratio: float | None = key(optional=True, lo=0.0, unit="-",
+                                           doc="void ratio of the fill")
+    initial_packing: float | None = key(optional=True, lo=0.0, hi=1.5, lo_open=False,
+                                        unit="-", doc="relative packing of the fill; default "
+                                        "0.5")
+    cell_size: float = key(0.005, lo=0.0, hi=0.1, unit="m", doc="element size h")
+    edge_refinement: float = key(0.5, lo=0.0, hi=1.0, hi_open=False, unit="-",
+                                 doc="element size at the intruder and ring edges as a "
+                                 "fraction of cell_size")
+    preload_time: float = key(0.3, lo=0.0, hi=100.0, unit="s", doc="time over which the "
+                              "preload is ramped on (then held until at rest)")
+
+
+@dataclasses.dataclass(frozen=True)
 class RunTable:
     """``[run]``: stages, stop rules, cadences and numerics."""
 
@@ -276,7 +354,8 @@ class OutputTable:
 
 
 #: geometry tables: name -> dataclass (the kind of the scenario)
-GEOMETRIES: dict[str, type] = {"hopper": HopperTable}
+GEOMETRIES: dict[str, type] = {"hopper": HopperTable, "ramp": RampTable,
+                                "intruder": IntruderTable}
 TABLES: dict[str, type] = {"material": MaterialTable, **GEOMETRIES, "run": RunTable,
                            "output": OutputTable}
 
@@ -428,22 +507,45 @@ def load(path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
     return from_dict(read_toml(path), source=str(path), overrides=overrides, name=path.stem)
 
 
+def _one_density(g, table: str, src: str | None) -> None:
+    given = [k for k in ("initial_density", "initial_void_ratio", "initial_packing")
+             if getattr(g, k) is not None]
+    if len(given) > 1:
+        raise ScenarioError(f"{table}.{given[1]}", getattr(g, given[1]),
+                            f"absent when {table}.{given[0]} is given (one of "
+                            "initial_density, initial_void_ratio, initial_packing)", src)
+
+
 def _cross_check(sc: Scenario, src: str | None) -> None:
     """Checks between keys (each key alone was checked already)."""
+    g = sc.geometry
+    if sc.kind == "ramp":
+        if g.gate_opening_m > g.box_height:
+            raise ScenarioError("ramp.gate_opening_m", g.gate_opening_m,
+                                f"(0, {g.box_height:g}] m (at most ramp.box_height)", src)
+        _one_density(g, "ramp", src)
+    if sc.kind == "intruder":
+        if not g.intruder_radius < g.container_radius:
+            raise ScenarioError("intruder.intruder_radius", g.intruder_radius,
+                                f"(0, {g.container_radius:g}) m (less than "
+                                "intruder.container_radius)", src)
+        if not g.lid_inner_radius < g.container_radius:
+            raise ScenarioError("intruder.lid_inner_radius", g.lid_inner_radius,
+                                f"(0, {g.container_radius:g}) m (less than "
+                                "intruder.container_radius)", src)
+        if g.intrusion_m >= g.fill_height_m:
+            raise ScenarioError("intruder.intrusion_m", g.intrusion_m,
+                                f"(0, {g.fill_height_m:g}) m (less than "
+                                "intruder.fill_height_m)", src)
+        _one_density(g, "intruder", src)
     if sc.kind == "hopper":
-        g = sc.geometry
         if g.outlet_width >= g.bin_width:
             raise ScenarioError("hopper.outlet_width", g.outlet_width,
                                 f"(0, {g.bin_width:g}) m (less than hopper.bin_width)", src)
         if g.fill_height is not None and g.fill_mass is not None:
             raise ScenarioError("hopper.fill_mass", g.fill_mass, "absent when "
                                 "hopper.fill_height is given (one of the two)", src)
-        given = [k for k in ("initial_density", "initial_void_ratio", "initial_packing")
-                 if getattr(g, k) is not None]
-        if len(given) > 1:
-            raise ScenarioError(f"hopper.{given[1]}", getattr(g, given[1]),
-                                f"absent when hopper.{given[0]} is given (one of "
-                                "initial_density, initial_void_ratio, initial_packing)", src)
+        _one_density(g, "hopper", src)
 
 
 def _toml_value(v: Any) -> str:

@@ -48,7 +48,7 @@ import meshes
 from meshes import GeometryError, Wall
 
 from .config import HopperTable, RunTable, Scenario, ScenarioError
-from .material import Material, resolve_material
+from .material import charging_void_ratio, resolve_material
 
 G = 9.81
 #: heights of the MFI sampling in the hopper part (sec. 4.3.1)
@@ -64,39 +64,6 @@ _GEOMETRY_KEYS = {"half_angle_deg": "half_angle_deg", "outlet_width": "outlet_wi
                   "bin_height": "bin_height", "fill_height": "fill_height",
                   "fill_mass": "fill_mass", "axial_length": "axial_length", "h": "cell_size",
                   "refine_outlet": "outlet_refinement", "bulk_density": "initial_density"}
-
-
-def _e0(g: HopperTable, mat: Material, src: str | None) -> tuple[float, str]:
-    """The charging void ratio and how it was given."""
-    rho_p = mat.particle_density
-    if g.initial_density is not None:
-        if g.initial_density >= rho_p:
-            raise ScenarioError("hopper.initial_density", g.initial_density,
-                                f"(0, {rho_p:g}) kg/m3 (below the particle density)", src)
-        e0, how = rho_p / g.initial_density - 1.0, "initial_density"
-    elif g.initial_void_ratio is not None:
-        e0, how = g.initial_void_ratio, "initial_void_ratio"
-    else:
-        if mat.limit_void_ratios is None:
-            key = "hopper.initial_packing" if g.initial_packing is not None else \
-                "hopper.initial_density"
-            raise ScenarioError(key, g.initial_packing, f"initial_density or "
-                                f"initial_void_ratio: {mat.name} has no limit void ratios to "
-                                "define a relative packing", src)
-        ed0, ec0, _ = mat.limit_void_ratios
-        xi = 0.5 if g.initial_packing is None else g.initial_packing
-        e0, how = ed0 + xi * (ec0 - ed0), f"initial_packing xi = {xi:g}"
-    if mat.limit_void_ratios is not None:
-        ed0, _, ei0 = mat.limit_void_ratios
-        if not ed0 * 0.5 < e0 <= ei0:
-            key = {"initial_density": "hopper.initial_density",
-                   "initial_void_ratio": "hopper.initial_void_ratio"}.get(how,
-                                                                          "hopper.initial_packing")
-            value = getattr(g, key.split(".")[1])
-            raise ScenarioError(key, value, f"a charging void ratio in ({ed0 * 0.5:g}, "
-                                f"{ei0:g}] (here e0 = {e0:.4g}; e_i0 = {ei0:g} is the loosest "
-                                f"packing of {mat.set_name})", src)
-    return float(e0), how
 
 
 @dataclass
@@ -153,7 +120,7 @@ class HopperDischarge:
         self.run_opts: RunTable = sc.run
         self.material = resolve_material(sc)
         g = self.g
-        self.e0, self.e0_from = _e0(g, self.material, src)
+        self.e0, self.e0_from = charging_void_ratio(g, self.material, "hopper", src)
         self.rho0 = self.material.particle_density / (1.0 + self.e0)
         self.factor = 2.0 if g.half else 1.0  # model slice -> rig
         self.W = g.outlet_width

@@ -112,3 +112,36 @@ def resolve_material(sc: Scenario) -> Material:
 
 def _source(ps: ParameterSet) -> str:
     return ps.source if ps.source else ps.file
+
+
+def charging_void_ratio(g, mat: Material, table: str, src: str | None) -> tuple[float, str]:
+    """The void ratio a rig is charged at, from ``g.initial_density``, ``initial_void_ratio``
+    or ``initial_packing`` (relative packing xi = (e - e_d0)/(e_c0 - e_d0), thesis sec. 4.3.1;
+    default xi = 0.5 for a model with limit void ratios), and how it was given. Refused: a
+    density at or above the particle density, a void ratio looser than the loosest packing
+    e_i0 or denser than half of e_d0."""
+    rho_p = mat.particle_density
+    if g.initial_density is not None:
+        if g.initial_density >= rho_p:
+            raise ScenarioError(f"{table}.initial_density", g.initial_density,
+                                f"(0, {rho_p:g}) kg/m3 (below the particle density)", src)
+        e0, how = rho_p / g.initial_density - 1.0, "initial_density"
+    elif g.initial_void_ratio is not None:
+        e0, how = g.initial_void_ratio, "initial_void_ratio"
+    else:
+        if mat.limit_void_ratios is None:
+            key = "initial_packing" if g.initial_packing is not None else "initial_density"
+            raise ScenarioError(f"{table}.{key}", g.initial_packing, "initial_density or "
+                                f"initial_void_ratio: {mat.name} has no limit void ratios to "
+                                "define a relative packing", src)
+        ed0, ec0, _ = mat.limit_void_ratios
+        xi = 0.5 if g.initial_packing is None else g.initial_packing
+        e0, how = ed0 + xi * (ec0 - ed0), f"initial_packing xi = {xi:g}"
+    if mat.limit_void_ratios is not None:
+        ed0, _, ei0 = mat.limit_void_ratios
+        if not ed0 * 0.5 < e0 <= ei0:
+            key = how if how in ("initial_density", "initial_void_ratio") else "initial_packing"
+            raise ScenarioError(f"{table}.{key}", getattr(g, key), f"a charging void ratio in "
+                                f"({ed0 * 0.5:g}, {ei0:g}] (here e0 = {e0:.4g}; e_i0 = {ei0:g} "
+                                f"is the loosest packing of {mat.set_name})", src)
+    return float(e0), how

@@ -53,8 +53,16 @@ def experiment(sc: Scenario):
         from .hopper import HopperDischarge
 
         return HopperDischarge(sc)
-    raise ScenarioError("geometry", sc.kind, "a scenario kind this version runs: hopper",
-                        sc.source or None)
+    if sc.kind == "ramp":
+        from .ramp import RampFlow
+
+        return RampFlow(sc)
+    if sc.kind == "intruder":
+        from .intruder import IntruderShear
+
+        return IntruderShear(sc)
+    raise ScenarioError("geometry", sc.kind, "a scenario kind this version runs: hopper, "
+                        "ramp, intruder", sc.source or None)
 
 
 def prepare_folder(out: Path, *, resume: bool, overwrite: bool, comm=None) -> None:

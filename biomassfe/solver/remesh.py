@@ -60,6 +60,68 @@ def active_trimesh(template: TriMesh, points: np.ndarray, cells_gid: np.ndarray,
     return mesh, used
 
 
+def unpinch(mesh: TriMesh) -> TriMesh:
+    """Give every vertex where two parts of the material touch at a point (cells joined by a
+    vertex but by no edge: a crumb hanging by a corner, a loop closing on itself) one copy per
+    edge-connected fan of cells around it, so that the boundary is a set of simple loops that
+    may touch (which the remesh's retries then resolve) but share no vertex."""
+    cells = mesh.cells
+    n = mesh.n_points
+    directed = cells[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key = directed[:, 0] * n + directed[:, 1]
+    rev = directed[:, 1] * n + directed[:, 0]
+    bnd = directed[~np.isin(rev, key)]
+    starts, counts = np.unique(bnd[:, 0], return_counts=True)
+    pinched = starts[counts > 1]
+    if not len(pinched):
+        return mesh
+    points = [mesh.points]
+    cells = cells.copy()
+    copies: dict[int, list[int]] = {}
+    nxt = n
+    for v in pinched.tolist():
+        fan = np.flatnonzero((cells == v).any(axis=1))
+        # cells of the fan are neighbours when they share an edge through v
+        others = {int(c): set(cells[c][cells[c] != v].tolist()) for c in fan}
+        group = {int(c): -1 for c in fan}
+        g = 0
+        for c in others:
+            if group[c] >= 0:
+                continue
+            stack = [c]
+            group[c] = g
+            while stack:
+                a = stack.pop()
+                for b in others:
+                    if group[b] < 0 and others[a] & others[b]:
+                        group[b] = g
+                        stack.append(b)
+            g += 1
+        for c, k in group.items():
+            if k > 0:
+                row = cells[c]
+                row[row == v] = nxt + k - 1
+        if g > 1:
+            points.append(np.repeat(mesh.points[v][None, :], g - 1, axis=0))
+            copies[v] = list(range(nxt, nxt + g - 1))
+            nxt += g - 1
+    if nxt == n:
+        return mesh
+    # a tagged facet through a copied vertex now belongs to the copy's cells
+    edges = {tuple(sorted(e)) for e in cells[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).tolist()}
+    facets = mesh.facets.copy()
+    for i, (a, b) in enumerate(facets.tolist()):
+        if tuple(sorted((a, b))) in edges:
+            continue
+        for a2 in [a] + copies.get(a, []):
+            for b2 in [b] + copies.get(b, []):
+                if tuple(sorted((a2, b2))) in edges:
+                    facets[i] = (a2, b2)
+    return TriMesh(np.vstack(points), cells, mesh.cell_tags, facets, mesh.facet_tags,
+                   dict(mesh.names), mesh.axisymmetric, dict(mesh.walls), dict(mesh.params),
+                   mesh.h, mesh.refine)
+
+
 @dataclass
 class RemeshReport:
     """One remesh: when, sizes, and the transfer's mass error before any correction."""
@@ -83,7 +145,8 @@ def _free_released(mesh: TriMesh, solver) -> None:
     if free is None:
         return
     gone = {w.name for w in solver.walls if not w.active(solver.t)}
-    gone |= {fx.name for fx in solver.fixes if not fx.active(solver.t)}
+    gone |= {fx.name for fx in solver.fixes
+             if fx.release_at is not None and solver.t >= fx.release_at}
     gone |= {w.name for w in solver.walls if w.name in mesh.names and w.open_at is not None
              and solver.t >= w.open_at}
     tags = [mesh.names[nm] for nm in gone if nm in mesh.names and nm != "free_surface"]
@@ -252,7 +315,7 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
     then :func:`untangle_loop` cuts the folds of a boundary that crosses itself,
     :func:`clean_loop` the thin features and :func:`separate_loops` a loop that touches
     another, with a gap doubling up to ``8 gap``."""
-    loops = meshes.boundary_polylines(old)
+    loops = meshes.boundary_polylines(unpinch(old))
     trial_gaps = [0.0, gap, 2 * gap, 4 * gap, 8 * gap]
     for attempt, g in enumerate(trial_gaps):
         polys, tags = [], []

@@ -261,6 +261,8 @@ class Fix:
         where: optional predicate on the initial coordinates ``(n, 2) -> (n,) bool`` selecting
             nodes instead of (or in addition to, intersected with) ``tags``.
         release_at: s; the constraint is dropped from this time on; None = never.
+        start_at: s; the constraint holds from this time on (a lid ring fixed after a
+            preload); None = from the start.
     """
 
     tags: tuple[str, ...] = ()
@@ -269,9 +271,11 @@ class Fix:
     name: str = "fix"
     where: Callable[[np.ndarray], np.ndarray] | None = None
     release_at: float | None = None
+    start_at: float | None = None
 
     def active(self, t: float) -> bool:
-        return self.release_at is None or t < self.release_at
+        return (self.release_at is None or t < self.release_at) and (
+            self.start_at is None or t >= self.start_at)
 
     def values(self, t: float) -> tuple[float | None, float | None]:
         return _value(self.x, t), _value(self.y, t)
