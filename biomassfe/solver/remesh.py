@@ -25,7 +25,6 @@ loads, sinks, time, step, discharged mass and history carry over.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -208,6 +207,40 @@ def _crossing(a, b, c, d) -> tuple[float, float] | None:
     return None
 
 
+def _crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray):
+    """Pairwise crossing parameters of segments a (rows) and b (columns): (s, u, hit) arrays
+    of shape (len(a), len(b)); hit where both parameters lie in [0, 1]."""
+    r = (a1 - a0)[:, None, :]
+    q = (b1 - b0)[None, :, :]
+    w = b0[None, :, :] - a0[:, None, :]
+    den = r[..., 0] * q[..., 1] - r[..., 1] * q[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (w[..., 0] * q[..., 1] - w[..., 1] * q[..., 0]) / den
+        u = (w[..., 0] * r[..., 1] - w[..., 1] * r[..., 0]) / den
+    hit = (den != 0.0) & (s >= 0.0) & (s <= 1.0) & (u >= 0.0) & (u <= 1.0)
+    return s, u, hit
+
+
+def _first_self_crossing(xy: np.ndarray, chunk: int = 256):
+    """The first pair (i, j), i < j not adjacent, of crossing segments of a closed loop and
+    the crossing point, or None (vectorised in row chunks)."""
+    n = len(xy)
+    a0, a1 = xy, np.roll(xy, -1, axis=0)
+    idx = np.arange(n)
+    for lo in range(0, n, chunk):
+        rows = idx[lo:lo + chunk]
+        s, _, hit = _crossings(a0[rows], a1[rows], a0, a1)
+        jj = idx[None, :]
+        ii = rows[:, None]
+        adjacent = (jj <= ii + 1) | ((ii == 0) & (jj == n - 1))
+        hit &= ~adjacent
+        if hit.any():
+            r, c = np.unravel_index(int(np.argmax(hit)), hit.shape)
+            i, j = int(rows[r]), int(c)
+            return i, j, a0[i] + s[r, c] * (a1[i] - a0[i])
+    return None
+
+
 def untangle_loop(xy: np.ndarray, tags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cut the folds of a closed loop that crosses itself (two parts of a free surface that
     fell onto each other: the Lagrangian mesh has no self-contact, so they pass through). At
@@ -215,27 +248,9 @@ def untangle_loop(xy: np.ndarray, tags: np.ndarray) -> tuple[np.ndarray, np.ndar
     crossing point becomes a vertex; the area given up is the fold's."""
     xy, tags = np.asarray(xy, float), np.asarray(tags)
     for _ in range(len(xy)):
-        n = len(xy)
-        if n < 4:
+        if len(xy) < 4:
             break
-        hit = None
-        for i in range(n):
-            a, b = xy[i], xy[(i + 1) % n]
-            lo_x, hi_x = min(a[0], b[0]), max(a[0], b[0])
-            lo_y, hi_y = min(a[1], b[1]), max(a[1], b[1])
-            for j in range(i + 2, n):
-                if i == 0 and j == n - 1:
-                    continue  # adjacent through the closing vertex
-                c, d = xy[j], xy[(j + 1) % n]
-                if max(c[0], d[0]) < lo_x or min(c[0], d[0]) > hi_x or \
-                        max(c[1], d[1]) < lo_y or min(c[1], d[1]) > hi_y:
-                    continue
-                su = _crossing(a, b, c, d)
-                if su is not None:
-                    hit = (i, j, a + su[0] * (b - a))
-                    break
-            if hit:
-                break
+        hit = _first_self_crossing(xy)
         if hit is None:
             break
         i, j, p = hit
@@ -256,15 +271,10 @@ def untangle_loop(xy: np.ndarray, tags: np.ndarray) -> tuple[np.ndarray, np.ndar
 def _loop_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Smallest distance between the vertices of one closed loop and the segments of the
     other, both ways (0 where they cross)."""
-    best = math.inf
-    for p, q in ((a, b), (b, a)):
-        d = _segment_distances_to(p, q)
-        best = min(best, float(d.min()))
-    for i in range(len(a)):
-        for j in range(len(b)):
-            if _crossing(a[i], a[(i + 1) % len(a)], b[j], b[(j + 1) % len(b)]) is not None:
-                return 0.0
-    return best
+    _, _, hit = _crossings(a, np.roll(a, -1, axis=0), b, np.roll(b, -1, axis=0))
+    if hit.any():
+        return 0.0
+    return float(min(_segment_distances_to(a, b).min(), _segment_distances_to(b, a).min()))
 
 
 def _segment_distances_to(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
@@ -446,7 +456,7 @@ class Remesher:
             0.25 % over 30 remeshes instead of 0.015 %).
         on_failure: ``"raise"`` a domain that cannot be meshed again (its boundary touches
             itself, e.g. a free surface folding onto a symmetry line), or ``"skip"``: keep the
-            current mesh, which is still valid, and try again at the next check (recorded in
+            current mesh, which is still valid, and try again ten steps later (recorded in
             ``failures``). A mesh that then inverts stops the solver as usual.
         reports: one :class:`RemeshReport` per remesh.
         failures: ``(step, time, message)`` of every skipped remesh.
@@ -469,11 +479,14 @@ class Remesher:
     seconds: float = 0.0
     _last: int = 0
     _fresh: float = 180.0
+    _retry_at: int = 0
 
     def __call__(self, solver) -> None:
         due = self.every is not None and solver.step - self._last >= self.every
         if not due and solver.step % self.check_every:
             return
+        if not due and solver.step < self._retry_at:
+            return  # a remesh failed a moment ago: the boundary needs to move first
         t0 = time.perf_counter()
         try:
             self._check(solver, due)
@@ -495,6 +508,7 @@ class Remesher:
                 raise
             self.failures.append((solver.step, solver.t, str(exc)))
             self._last = solver.step
+            self._retry_at = solver.step + 10
             return
         self.reports.append(report)
         self._last = solver.step
