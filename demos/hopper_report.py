@@ -182,15 +182,26 @@ def numerics(out, figs):
         return None
     res = {}
     for c in cases:
-        r = c["_scenario"]["run"]
-        key = (f"safety_{r['time_step_safety']:g}" if r["settle_start"] == "geostatic"
-               else "unstressed_settle")
-        res[key] = {"q_m_kg_s": c["q_m_kg_s"], "steps": c["steps"], "wall_s": c["wall_s"]}
-    if "safety_0.7" in res and "safety_0.35" in res:
-        res["dt_change"] = res["safety_0.35"]["q_m_kg_s"] / res["safety_0.7"]["q_m_kg_s"] - 1
-    if "safety_0.7" in res and "unstressed_settle" in res:
-        res["settle_change"] = (res["unstressed_settle"]["q_m_kg_s"]
-                                / res["safety_0.7"]["q_m_kg_s"] - 1)
+        r, h = c["_scenario"]["run"], c["_scenario"]["hopper"]
+        if r["settle_start"] == "unstressed":
+            key = "unstressed_settle"
+        elif r["time_step_safety"] != 0.7:
+            key = f"safety_{r['time_step_safety']:g}"
+        elif abs(h["initial_density"] - 241.6) > 1e-9:
+            key = f"density_{h['initial_density']:g}"
+        else:
+            key = "reference"
+        res[key] = {"q_m_kg_s": c["q_m_kg_s"], "window_s": c["q_m_window_s"],
+                    "steps": c["steps"], "wall_s": c["wall_s"]}
+    ref = res.get("reference", {}).get("q_m_kg_s")
+    if ref:
+        for key, v in res.items():
+            if isinstance(v, dict) and key != "reference":
+                v["change"] = v["q_m_kg_s"] / ref - 1.0
+        scatter = [v["q_m_kg_s"] for k, v in res.items() if k.startswith("density_")]
+        if scatter:
+            qs = np.array(scatter + [ref])
+            res["scatter_relative"] = float(qs.std(ddof=1) / qs.mean()) if len(qs) > 1 else None
     return res
 
 

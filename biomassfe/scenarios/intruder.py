@@ -134,10 +134,13 @@ class IntruderShear:
 
         g, mw = self.g, self.mesh.walls
         phi = g.wall_friction_deg
+        top = g.fill_height_m + 1.0
         walls = [RigidWall(mw["container_wall"], name="container_wall", friction_deg=phi),
                  RigidWall(mw["base"], name="base", friction_deg=phi),
                  RigidWall(mw["intruder"], name="intruder", friction_deg=phi,
-                           velocity=self._intruder_velocity)]
+                           velocity=self._intruder_velocity),
+                 # nodes that reach the axis from elsewhere stay on its side too
+                 RigidWall(meshes.Wall((0.0, top), (0.0, -1.0)), name="axis_wall")]
         fixes = [Fix(("axis",), x=0.0, name="axis"),
                  Fix(("outer_ring",), y=0.0, name="outer_ring", start_at=self.t_unload
                      if self.t_unload is not None else math.inf)]
@@ -298,6 +301,8 @@ class IntruderShear:
     def wall_segments(self, solver) -> list:
         segs = []
         for w in solver.walls:
+            if w.name == "axis_wall":
+                continue
             p0, p1 = w.points()
             segs.append((tuple(p0), tuple(p1)))
         return segs
