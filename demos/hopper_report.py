@@ -185,6 +185,8 @@ def numerics(out, figs):
         r, h = c["_scenario"]["run"], c["_scenario"]["hopper"]
         if r["settle_start"] == "unstressed":
             key = "unstressed_settle"
+        elif h.get("side_wall_friction_deg", 0.0) > 0.0:
+            key = f"side_plates_{h['side_wall_friction_deg']:g}deg"
         elif r["time_step_safety"] != 0.7:
             key = f"safety_{r['time_step_safety']:g}"
         elif abs(h["initial_density"] - 241.6) > 1e-9:
