@@ -408,7 +408,10 @@ def _scan(times: list[OutputTime], fields: Sequence[str], mirror_x: bool) -> _Ru
             v = v[nodes] if f in snap.point_data else v[snap.active_cells()]
             v = v[np.isfinite(v)] * FIELDS[f].scale
             if v.size:
-                low[f], top[f] = min(low[f], v.min()), max(top[f], v.max())
+                # robust ends: a few outlying cells (a sliver at a free surface, a crushed
+                # corner) must not wash out the colours of the whole run
+                a, b = np.percentile(v, (1.0, 99.0)) if v.size >= 50 else (v.min(), v.max())
+                low[f], top[f] = min(low[f], a), max(top[f], b)
         if "velocity" in snap.point_data:
             speed = max(speed, float(snap.values("velocity")[nodes].max()))
     if not np.all(np.isfinite(lo)):

@@ -3,11 +3,12 @@
 * :class:`FieldWriter` (a hook for :meth:`Solver.run`) writes, every ``every`` seconds of
   simulated time, one XDMF/HDF5 pair ``fields_NNNNN.xdmf`` on the current (moved or remeshed)
   mesh -- ParaView opens the numbered files as one time series -- with the nodal velocity and
-  the cell fields: bulk density (kg/m^3), void ratio, pressure ``p = -tr(sigma)/3`` (Pa,
-  compression positive, the equilibrated patch pressure), von Mises deviatoric stress ``q``
-  (Pa), the stress ratio over its critical value ``M/M_c`` (``M = q/p``; ``M_c`` from the
-  plugin's critical friction, :func:`critical_stress_ratio`) and an ``active`` flag (0 for cells
-  removed by an outlet). ``index.json`` lists file names and times.
+  the cell fields: bulk density (kg/m^3, of the cell's anti-locking patch), void ratio,
+  pressure ``p = -tr(sigma)/3`` (Pa, compression positive, the equilibrated patch pressure),
+  von Mises deviatoric stress ``q`` (Pa), the stress ratio over its critical value ``M/M_c``
+  (``M = q/p``; ``M_c`` from the plugin's critical friction, :func:`critical_stress_ratio`)
+  and an ``active`` flag (0 for cells removed by an outlet). ``index.json`` lists file names
+  and times.
 * :class:`ProbeWriter` samples named probes (callables of the solver) every ``every_steps``
   into a CSV file, rank 0 writing.
 * :func:`write_history` writes ``solver.history`` (time, step, dt, kinetic energy, discharged
@@ -54,7 +55,10 @@ def cell_fields(solver) -> dict[str, np.ndarray]:
     p = -np.trace(sig, axis1=1, axis2=2) / 3.0
     dev = sig + p[:, None, None] * np.eye(3)
     q = np.sqrt(1.5 * np.einsum("nij,nij->n", dev, dev))
-    out = {"density": solver.density(), "void_ratio": np.asarray(solver.state.void_ratio),
+    # the density of the anti-locking patch: the cells of a pair trade volume freely (the
+    # patch keeps the volume), so a single cell's mass over volume shows that as a checkerboard
+    out = {"density": solver.patch_mean(solver.density()),
+           "void_ratio": np.asarray(solver.state.void_ratio),
            "pressure": p, "deviatoric_stress": q}
     mc = critical_stress_ratio(solver.model)
     if mc is not None:
