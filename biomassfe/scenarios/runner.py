@@ -220,6 +220,8 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
     ckpt = _Checkpointer(out, exp, r.checkpoint_every)
     stop_reason = "time"
     main = phases[-1][0]
+    recoveries: list[dict] = []
+    totals = _Totals()
     try:
         for k in range(start_phase, len(phases)):
             name, stage = phases[k]
@@ -238,24 +240,47 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
             next_sample = solver.t if is_main else math.inf
             if is_main:
                 ckpt.next = solver.t + r.checkpoint_every
-            for _ in solver.steps(stage):
-                remesher(solver)
-                if not is_main:
-                    bar.update(solver.t - phase_t0, lambda: {
-                        "rms speed": f"{exp.rms_speed(solver):.2g} m/s"})
-                    continue
-                if solver.t >= next_sample - 1e-12:
-                    exp.sample(solver)
-                    next_sample += r.record_every
-                    reason = exp.should_stop(solver)
-                    if reason:
-                        stop_reason = reason
-                        break
-                if fields is not None:
-                    fields(solver)
-                if ckpt.due(solver.t):
-                    ckpt.save(solver, name, phase_t0)
-                bar.update(solver.t - phase_t0, lambda: exp.progress_figures(solver))
+            t_end = solver.t + stage.duration
+            while True:
+                try:
+                    for _ in solver.steps(stage):
+                        remesher(solver)
+                        if not is_main:
+                            bar.update(solver.t - phase_t0, lambda sv=solver: {
+                                "rms speed": f"{exp.rms_speed(sv):.2g} m/s"})
+                            continue
+                        if solver.t >= next_sample - 1e-12:
+                            exp.sample(solver)
+                            next_sample += r.record_every
+                            reason = exp.should_stop(solver)
+                            if reason:
+                                stop_reason = reason
+                                break
+                        if fields is not None:
+                            fields(solver)
+                        if ckpt.due(solver.t):
+                            ckpt.save(solver, name, phase_t0)
+                        bar.update(solver.t - phase_t0,
+                                   lambda sv=solver: exp.progress_figures(sv))
+                    break
+                except SolverError as exc:
+                    if len(recoveries) >= r.max_recoveries or not exc.snapshot:
+                        raise
+                    totals.add(solver)
+                    solver = _recover(exp, solver, exc, failure, comm, remesher, r)
+                    recoveries.append({"time_s": exc.time, "step": exc.step,
+                                       "where": exc.where, "error": str(exc),
+                                       "resumed_at_s": solver.t})
+                    say(f"[{name}] recovered from: {exc}\n  (back to t = {solver.t:.4g} s, "
+                        f"remeshed, step safety {solver.options.safety:g})")
+                    if is_main and exp.main_t0 is not None:
+                        exp.samples.truncate(solver.t - exp.main_t0)
+                        next_sample = solver.t
+                    if fields is not None:
+                        fields.written = [w for w in fields.written if w[1] <= solver.t]
+                        fields._next = solver.t
+                    stage.duration = max(t_end - solver.t, 1e-12)
+                    stage.release = ()
             bar.close(f"done at t = {solver.t - phase_t0:.4g} s ({solver.step} steps, "
                       f"{time.perf_counter() - wall0:.1f} s wall)")
             if not is_main:
@@ -278,6 +303,7 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
             _hint(out, sc, say, failed=False)
         raise
     wall = time.perf_counter() - wall0
+    totals.add(solver)
     summary, extras = exp.summary(solver, stop_reason)
     summary = {"status": "ok", "scenario": sc.name, "kind": sc.kind, **summary,
                "model": exp.material.name, "params": exp.material.set_name,
@@ -285,9 +311,9 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
                "parameter_source": exp.material.source,
                "cells": cells0, "cells_end": int(solver.dmesh.allreduce(solver.n_cells)),
                "steps": solver.step, "remeshes": solver.remeshes, "ranks": comm.size,
-               "wall_s": wall, "cost_per_cell_step_s": solver.cost_per_cell_step(),
-               "timings_s": dict(solver.timings), "remesh_s": remesher.seconds,
-               "remesh_skipped": len(remesher.failures)}
+               "wall_s": wall, "cost_per_cell_step_s": totals.cost_per_cell_step(),
+               "timings_s": totals.timings, "remesh_s": remesher.seconds,
+               "remesh_skipped": len(remesher.failures), "recoveries": recoveries}
     summary = _finite(summary)
     if rank0:
         write_json(out / "summary.json", summary)
@@ -297,6 +323,52 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
     if sc.output.render and fields is not None and rank0:
         _render(exp, out, sc, solver, say)
     return summary
+
+
+class _Totals:
+    """Steps, timings and cell-steps summed over the solvers of a run (a recovery continues on
+    a new solver)."""
+
+    def __init__(self):
+        self.timings: dict[str, float] = {}
+        self.wall = 0.0
+        self.cell_steps = 0
+
+    def add(self, solver) -> None:
+        """Add a solver that has finished (each solver once)."""
+        for k, v in solver.timings.items():
+            self.timings[k] = self.timings.get(k, 0.0) + v
+        self.wall += solver.wall_clock
+        self.cell_steps += solver.cell_steps
+
+    def cost_per_cell_step(self) -> float:
+        return self.wall / max(self.cell_steps, 1.0)
+
+
+def _recover(exp, solver, exc, failure: Path, comm, remesher, r):
+    """A solver continuing from the last good state before ``exc`` (the in-memory snapshot the
+    failed solver wrote), remeshed at once and with half the step safety, so that the run takes
+    another numerical path past the place where it failed. The failure is not a result: the
+    run goes on only from a state that was good, and the summary lists every recovery."""
+    import dataclasses
+
+    from biomassfe.solver.checkpoint import restart
+    from biomassfe.solver.remesh import remesh
+
+    kwargs = exp.solver_kwargs(failure)
+    kwargs["options"] = dataclasses.replace(kwargs["options"],
+                                            safety=0.5 * solver.options.safety)
+    new = restart(exc.snapshot, exp.material.model, comm=comm, **kwargs)
+    try:
+        h = new.dmesh.trimesh.h
+        remesh(new, h, None, 0.02 * (h or new.h_median), True, remesher.min_gap)
+    except Exception as err:  # a remesh that cannot be made now: go on on the snapshot's mesh
+        if comm.rank == 0:
+            print(f"recovery: no remesh ({err})", file=sys.stderr)
+    remesher._retry_at = 0
+    remesher._fresh = 180.0
+    remesher._last = new.step
+    return new
 
 
 def _render(exp, out: Path, sc: Scenario, solver, say) -> None:

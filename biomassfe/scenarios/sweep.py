@@ -20,7 +20,8 @@ A sweep file names a scenario and what to vary::
 Each case runs into ``DIR/cases/NNN_key-value_.../`` (a normal run folder); ``DIR/table.csv``
 has one row per case: its varied keys, status and the summary's numbers. A case whose folder
 already holds a finished ``summary.json`` is skipped, so an interrupted sweep restarts where it
-stopped. Every case is validated before the first one runs.
+stopped (a case that was cut off resumes from its checkpoint; one that failed runs again).
+Every case is validated before the first one runs.
 """
 
 from __future__ import annotations
@@ -160,6 +161,16 @@ def _done(folder: Path) -> dict | None:
     return data if data.get("status") == "ok" else None
 
 
+def _status(folder: Path) -> str | None:
+    """The status in a case folder's summary.json (None: no summary: the run was cut off)."""
+    import json
+
+    try:
+        return json.loads((folder / "summary.json").read_text()).get("status")
+    except (OSError, ValueError):
+        return None
+
+
 def run_sweep(path: str | Path, out: str | Path, *, comm=None, progress: bool = True,
               overwrite: bool = False) -> list[dict]:
     """Run every case not yet finished; return one row per case (rank 0; [] elsewhere)."""
@@ -190,7 +201,7 @@ def run_sweep(path: str | Path, out: str | Path, *, comm=None, progress: bool = 
             print(f"[sweep] case {c.index + 1}/{len(sw.cases)}: {c.folder}", file=sys.stderr,
                   flush=True)
         resume = (folder / "checkpoint.npz").is_file() and (folder / "state.json").is_file() \
-            and not overwrite
+            and not overwrite and _status(folder) in (None, "interrupted")
         try:
             run(sc, folder, resume=resume, overwrite=True, progress=progress, comm=case_comm,
                 quiet=True)

@@ -892,6 +892,11 @@ class Solver:
         """Wall-clock seconds spent in stages so far, hooks included (this rank)."""
         return self._wall_clock
 
+    @property
+    def cell_steps(self) -> int:
+        """Cell-steps advanced in stages so far (this rank)."""
+        return self._cell_steps
+
     def cost_per_cell_step(self) -> float:
         """Wall-clock seconds per cell and step spent in stages so far (this rank)."""
         return self._wall_clock / max(self._cell_steps, 1)

@@ -213,3 +213,35 @@ def test_ctrl_c_keeps_the_last_checkpoint_and_the_run_resumes(tmp_path, monkeypa
     assert done["status"] == "ok"
     assert done["discharge_time_s"] == pytest.approx(0.4, abs=0.02)
     assert abs(done["mass_balance_error"]) < 5e-3
+
+
+def test_a_numerical_failure_is_recovered_from_the_last_good_state(tmp_path, monkeypatch):
+    """An injected failure in the discharge: the run goes back to the last good state,
+    remeshes, halves the step safety and finishes; summary.json lists the recovery. With no
+    recoveries allowed the same failure stops the run."""
+    from biomassfe.solver.explicit import Solver
+
+    original = Solver.advance
+    count = {"n": 0}
+
+    def failing(self, damping=0.0):
+        # the 1500th discharge step at the scenario's own step safety (not after a recovery)
+        if getattr(self, "stage_name", "") == "discharge" and self.options.safety == 0.7:
+            count["n"] += 1
+            if count["n"] == 1500:
+                raise self._error("cell 3 inverted (injected)", where=[0.0, 0.1], cause="test")
+        return original(self, damping)
+
+    monkeypatch.setattr(Solver, "advance", failing)
+    sc = config.load(DEMOS / "pilot_hopper.toml", COARSE + ["run.discharge_time=0.5"])
+    s = run(sc, tmp_path / "r", progress=False, quiet=True)
+    assert s["status"] == "ok" and len(s["recoveries"]) == 1
+    rec = s["recoveries"][0]
+    assert "injected" in rec["error"] and rec["resumed_at_s"] < rec["time_s"]
+    assert s["discharge_time_s"] == pytest.approx(0.5, abs=0.02)
+    assert abs(s["mass_balance_error"]) < 5e-3
+    count["n"] = 0
+    strict = config.load(DEMOS / "pilot_hopper.toml",
+                         COARSE + ["run.discharge_time=0.5", "run.max_recoveries=0"])
+    with pytest.raises(RunFailed, match="injected"):
+        run(strict, tmp_path / "s", progress=False, quiet=True)
