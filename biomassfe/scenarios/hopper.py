@@ -47,8 +47,8 @@ import numpy as np
 import meshes
 from meshes import GeometryError, Wall
 
-from .config import HopperTable, RunTable, Scenario, ScenarioError
-from .material import charging_void_ratio, resolve_material
+from .config import Scenario, ScenarioError
+from .experiment import Experiment, Recorder
 
 G = 9.81
 #: heights of the MFI sampling in the hopper part (sec. 4.3.1)
@@ -67,7 +67,7 @@ _GEOMETRY_KEYS = {"half_angle_deg": "half_angle_deg", "outlet_width": "outlet_wi
 
 
 @dataclass
-class Samples:
+class Samples(Recorder):
     """What the discharge recorder keeps (numpy-able lists; times from the opening)."""
 
     t: list = field(default_factory=list)
@@ -81,28 +81,9 @@ class Samples:
     v_wall: list = field(default_factory=list)          # (n_z,) m/s
     v_centre: list = field(default_factory=list)        # (n_z,) m/s
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        out = {}
-        for k, v in self.__dict__.items():
-            out[k] = np.asarray(v, dtype=float)
-        return out
-
-    @classmethod
-    def from_arrays(cls, data) -> Samples:
-        s = cls()
-        for k in s.__dict__:
-            if k in data:
-                arr = np.asarray(data[k])
-                setattr(s, k, [row for row in arr] if arr.ndim > 1 else arr.tolist())
-        return s
-
-    def truncate(self, t_max: float) -> None:
-        keep = sum(1 for t in self.t if t <= t_max + 1e-12)
-        for k in self.__dict__:
-            setattr(self, k, list(getattr(self, k))[:keep])
 
 
-class HopperDischarge:
+class HopperDischarge(Experiment):
     """One hopper or silo discharge, built from a validated :class:`Scenario`.
 
     Construction checks everything that can be checked without running (material, charging
@@ -112,16 +93,9 @@ class HopperDischarge:
     kind = "hopper"
 
     def __init__(self, sc: Scenario):
-        if sc.kind != "hopper":
-            raise ValueError(f"HopperDischarge needs a [hopper] scenario, not {sc.kind!r}")
-        self.sc = sc
+        super().__init__(sc)
         src = sc.source or None
-        self.g: HopperTable = sc.geometry
-        self.run_opts: RunTable = sc.run
-        self.material = resolve_material(sc)
         g = self.g
-        self.e0, self.e0_from = charging_void_ratio(g, self.material, "hopper", src)
-        self.rho0 = self.material.particle_density / (1.0 + self.e0)
         self.factor = 2.0 if g.half else 1.0  # model slice -> rig
         self.W = g.outlet_width
         h_out = g.cell_size * g.outlet_refinement
@@ -573,10 +547,6 @@ class HopperDischarge:
                        "m_inside": "mass_in_rig_kg", "m_dilute": "removed_dilute_kg",
                        "kinetic_energy": "kinetic_energy_J"}
 
-    @staticmethod
-    def rms_speed(solver) -> float:
-        m = solver.total_mass()
-        return math.sqrt(2.0 * solver.kinetic_energy() / m) if m > 0 else 0.0
 
     def progress_figures(self, solver) -> dict:
         s = self.samples

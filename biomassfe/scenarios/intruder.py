@@ -36,8 +36,8 @@ import numpy as np
 import meshes
 from meshes import GeometryError
 
-from .config import IntruderTable, RunTable, Scenario, ScenarioError
-from .material import charging_void_ratio, resolve_material
+from .config import Scenario, ScenarioError
+from .experiment import Experiment, Recorder
 
 G = 9.81
 _GEOMETRY_KEYS = {"container_radius": "container_radius", "intruder_radius": "intruder_radius",
@@ -51,7 +51,7 @@ def _smooth(s: float) -> float:
 
 
 @dataclass
-class IntruderSamples:
+class IntruderSamples(Recorder):
     t: list = field(default_factory=list)
     u: list = field(default_factory=list)       # m, intruder travel
     force: list = field(default_factory=list)   # N, the material's push on the intruder
@@ -59,40 +59,18 @@ class IntruderSamples:
     m_inside: list = field(default_factory=list)
     kinetic_energy: list = field(default_factory=list)
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v, dtype=float) for k, v in self.__dict__.items()}
-
-    @classmethod
-    def from_arrays(cls, data) -> IntruderSamples:
-        s = cls()
-        for k in s.__dict__:
-            if k in data:
-                setattr(s, k, np.asarray(data[k]).tolist())
-        return s
-
-    def truncate(self, t_max: float) -> None:
-        keep = sum(1 for t in self.t if t <= t_max + 1e-12)
-        for k in self.__dict__:
-            setattr(self, k, list(getattr(self, k))[:keep])
 
 
-class IntruderShear:
+class IntruderShear(Experiment):
     """One axial intruder shear test, built from a validated :class:`Scenario`."""
 
     kind = "intruder"
     mirror = True  # the (r, z) half plane is drawn as the whole section
 
     def __init__(self, sc: Scenario):
-        if sc.kind != "intruder":
-            raise ValueError(f"IntruderShear needs an [intruder] scenario, not {sc.kind!r}")
-        self.sc = sc
+        super().__init__(sc)
         src = sc.source or None
-        self.g: IntruderTable = sc.geometry
-        self.run_opts: RunTable = sc.run
-        self.material = resolve_material(sc)
         g = self.g
-        self.e0, self.e0_from = charging_void_ratio(g, self.material, "intruder", src)
-        self.rho0 = self.material.particle_density / (1.0 + self.e0)
         try:
             self.mesh = meshes.shear_cell(g.container_radius, g.intruder_radius,
                                           g.lid_inner_radius, g.fill_height_m, h=g.cell_size,
@@ -263,10 +241,6 @@ class IntruderShear:
     history_columns = {"t": "t_s", "u": "u_y_m", "force": "F_i_N", "top": "top_centre_m",
                        "m_inside": "mass_kg", "kinetic_energy": "kinetic_energy_J"}
 
-    @staticmethod
-    def rms_speed(solver) -> float:
-        m = solver.total_mass()
-        return math.sqrt(2.0 * solver.kinetic_energy() / m) if m > 0 else 0.0
 
     def progress_figures(self, solver) -> dict:
         s = self.samples

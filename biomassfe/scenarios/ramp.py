@@ -40,8 +40,8 @@ import numpy as np
 import meshes
 from meshes import GeometryError
 
-from .config import RampTable, RunTable, Scenario, ScenarioError
-from .material import charging_void_ratio, resolve_material
+from .config import Scenario, ScenarioError
+from .experiment import Experiment, Recorder
 
 G = 9.81
 #: the six measurement layers of Fig. 5.2b, from the ramp's start to its end
@@ -55,7 +55,7 @@ _GEOMETRY_KEYS = {"inclination_deg": "angle_deg", "ramp_length": "ramp_length",
 
 
 @dataclass
-class RampSamples:
+class RampSamples(Recorder):
     """The recorder's rows (times from the opening of the gate)."""
 
     t: list = field(default_factory=list)
@@ -67,22 +67,6 @@ class RampSamples:
     m_inside: list = field(default_factory=list)   # kg per m of width
     kinetic_energy: list = field(default_factory=list)
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v, dtype=float) for k, v in self.__dict__.items()}
-
-    @classmethod
-    def from_arrays(cls, data) -> RampSamples:
-        s = cls()
-        for k in s.__dict__:
-            if k in data:
-                arr = np.asarray(data[k])
-                setattr(s, k, [row for row in arr] if arr.ndim > 1 else arr.tolist())
-        return s
-
-    def truncate(self, t_max: float) -> None:
-        keep = sum(1 for t in self.t if t <= t_max + 1e-12)
-        for k in self.__dict__:
-            setattr(self, k, list(getattr(self, k))[:keep])
 
 
 def plateau(t: np.ndarray, y: np.ndarray, *, rel: float = 0.25,
@@ -112,22 +96,15 @@ def plateau(t: np.ndarray, y: np.ndarray, *, rel: float = 0.25,
     return best
 
 
-class RampFlow:
+class RampFlow(Experiment):
     """One inclined-plane flow, built from a validated :class:`Scenario`."""
 
     kind = "ramp"
 
     def __init__(self, sc: Scenario):
-        if sc.kind != "ramp":
-            raise ValueError(f"RampFlow needs a [ramp] scenario, not {sc.kind!r}")
-        self.sc = sc
+        super().__init__(sc)
         src = sc.source or None
-        self.g: RampTable = sc.geometry
-        self.run_opts: RunTable = sc.run
-        self.material = resolve_material(sc)
         g = self.g
-        self.e0, self.e0_from = charging_void_ratio(g, self.material, "ramp", src)
-        self.rho0 = self.material.particle_density / (1.0 + self.e0)
         try:
             self.mesh = meshes.ramp(g.angle_deg, ramp_length=g.ramp_length,
                                     box_height=g.box_height, box_width=g.box_width,
@@ -386,10 +363,6 @@ class RampFlow:
                        "m_off": "left_ramp_kg_per_m", "m_inside": "mass_kg_per_m",
                        "kinetic_energy": "kinetic_energy_J_per_m"}
 
-    @staticmethod
-    def rms_speed(solver) -> float:
-        m = solver.total_mass()
-        return math.sqrt(2.0 * solver.kinetic_energy() / m) if m > 0 else 0.0
 
     def progress_figures(self, solver) -> dict:
         s = self.samples
