@@ -179,6 +179,10 @@ def run_sweep(path: str | Path, out: str | Path, *, comm=None, progress: bool = 
     from .runner import RunFailed, run
 
     comm = comm or MPI.COMM_WORLD
+    # DOLFINx's PETSc initialises collectively over all ranks: import it on every rank now,
+    # before the ranks go their own ways (a rank whose cases are all done would otherwise sit
+    # in a barrier while another initialises PETSc, and both would wait for ever)
+    import biomassfe.fem.compat  # noqa: F401
     sw = load(path)
     out = Path(out)
     if comm.rank == 0:

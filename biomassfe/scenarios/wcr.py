@@ -73,6 +73,10 @@ def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
     from .design import critical_width_by_extrapolation
 
     comm = comm or MPI.COMM_WORLD
+    # DOLFINx's PETSc initialises collectively over all ranks: import it on every rank now,
+    # before the ranks go their own ways (a rank whose cases are all done would otherwise sit
+    # in a barrier while another initialises PETSc, and both would wait for ever)
+    import biomassfe.fem.compat  # noqa: F401
     size, rank = comm.size, comm.rank
     say = say or (lambda *a: print(*a, file=sys.stderr, flush=True) if rank == 0 else None)
     path = Path(path)
