@@ -72,8 +72,8 @@ def report(out: Path, docs: Path | None = None) -> dict:
     for name, fn in SECTIONS:
         try:
             res = fn(out, figs)
-        except FileNotFoundError as exc:
-            res = {"missing": str(exc)}
+        except (FileNotFoundError, ValueError) as exc:
+            res = {"missing": f"{type(exc).__name__}: {exc}"}
         if res is None:
             res = {"missing": "not run"}
         made += res.pop("_figures", [])
@@ -383,14 +383,24 @@ def throughput(out, figs):
                         "d50": mat.get("d50", 1e-3), "q": c["q_m_kg_s"]})
     if len(pts) < 4:
         return None
-    phis = {p["phi_c_deg"] for p in pts}
-    fit = fit_throughput(pts, fit=("a", "b", "c") if len(phis) > 1 else ("a", "b"),
-                         fixed=None if len(phis) > 1 else {"c": -0.43})
+    free = ["a"]
+    fixed = {}
+    for coef, key, thesis_value in (("b", "mu_deg", -0.55), ("c", "phi_c_deg", -0.43)):
+        if len({p[key] for p in pts}) > 1:
+            free.append(coef)
+        else:  # one value for every point: confounded with a, kept at the thesis's
+            fixed[coef] = thesis_value
+    fit = fit_throughput(pts, fit=tuple(free), fixed=fixed or None)
     thesis = fit_throughput(pts, fit=())
     fig, ax = _fig()
     q = np.array([p["q"] for p in pts])
-    ax.plot(thesis.fitted, q, "rx", label=f"Eq. 4.5 (thesis a, b, c): MAPE {thesis.mape:.0f} %")
-    ax.plot(fit.fitted, q, "bo", mfc="none",
+    cols = {k: np.array([p[k] for p in pts], float) for k in pts[0] if k != "q"}
+    args = {"L": cols["L"], "mu_deg": cols["mu_deg"], "phi_c_deg": cols["phi_c_deg"],
+            "rho_p": cols["rho_p"], "d50": cols["d50"]}
+    q45 = _throughput_at(cols["W"], args)
+    qfit = _throughput_at(cols["W"], args, a=fit.a, b=fit.b, c=fit.c)
+    ax.plot(q45, q, "rx", label=f"Eq. 4.5 (thesis a, b, c): MAPE {thesis.mape:.0f} %")
+    ax.plot(qfit, q, "bo", mfc="none",
             label=f"Eq. 4.2 refit: a = {fit.a:.3f}, b = {fit.b:.2f}, c = {fit.c:.2f}")
     lim = [0, 1.1 * q.max()]
     ax.plot(lim, lim, "k-", lw=0.8)
@@ -399,11 +409,20 @@ def throughput(out, figs):
     ax.set_title(f"throughput, {len(pts)} runs (thesis Eq. 4.2 / 4.5, Fig. 4.6)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    return {"n": len(pts), "a": fit.a, "b": fit.b, "c": fit.c,
+    return {"n": len(pts), "fitted": free, "fixed": fixed, "a": fit.a, "b": fit.b, "c": fit.c,
             "a_stderr": fit.a_stderr, "b_stderr": fit.b_stderr, "c_stderr": fit.c_stderr,
             "rmse_kg_s": fit.rmse, "mape_percent": fit.mape, "r2": fit.r2,
             "eq_4_5_mape_percent": thesis.mape, "eq_4_5_rmse_kg_s": thesis.rmse,
             "points": pts, "_figures": [_save(fig, figs / "throughput_fit.png")]}
+
+
+def _throughput_at(W, args, **coef):
+    from biomassfe.scenarios.design import throughput
+
+    return np.array([throughput(w, L=l, mu_deg=m, phi_c_deg=p, rho_p=r, d50=d, **coef)
+                     for w, l, m, p, r, d in zip(W, args["L"], args["mu_deg"],
+                                                 args["phi_c_deg"], args["rho_p"], args["d50"],
+                                                 strict=True)])
 
 
 def moisture(out, figs):

@@ -506,21 +506,34 @@ class HopperDischarge(Experiment):
                                   m0=float(m0 + q * t[sel][0]))
 
     def heap_angle(self, solver) -> float | None:
-        """Slope of the residual heap's free surface in a silo (deg from horizontal), from the
-        boundary nodes on the free surface between the outlet edge and the wall."""
+        """Slope of the residual heap's free surface in a silo (deg from horizontal): the
+        boundary nodes off every wall and off the symmetry line (found by their place, not
+        by facet tags), between the outlet edge and the bin wall."""
+        from meshes.remesh import boundary_polylines
+
         from . import metrics
 
         tm = solver.dmesh.trimesh
         x = solver.dmesh.gather_nodes(solver.x)
         if solver.comm.rank != 0:
             return None
-        free = tm.names.get("free_surface")
-        if free is None:
-            return None
-        nodes = np.unique(tm.facets[tm.facet_tags == free])
-        pts = x[nodes]
-        lo, hi = 0.5 * self.W + 2 * self.h_out, 0.5 * self.g.bin_width - 2 * self.g.cell_size
-        sel = (np.abs(pts[:, 0]) >= lo) & (np.abs(pts[:, 0]) <= hi)
+        loops = boundary_polylines(type(tm)(x, tm.cells, tm.cell_tags, tm.facets,
+                                            tm.facet_tags, dict(tm.names), tm.axisymmetric,
+                                            dict(tm.walls), dict(tm.params), tm.h, tm.refine))
+        pts = np.concatenate(loops.polylines)
+        tol = 0.5 * self.h_out
+        off = np.ones(len(pts), dtype=bool)
+        for w in solver.walls:
+            if w.name == "gate":
+                continue
+            p0, p1 = w.points()
+            seg = p1 - p0
+            s_ = np.clip(((pts - p0) @ seg) / (seg @ seg), 0.0, 1.0)
+            off &= np.linalg.norm(pts - (p0 + s_[:, None] * seg), axis=1) > tol
+        lo = 0.5 * self.W + 2 * self.h_out
+        hi = 0.5 * self.g.bin_width - 2 * self.g.cell_size
+        sel = off & (np.abs(pts[:, 0]) >= lo) & (np.abs(pts[:, 0]) <= hi) \
+            & (pts[:, 1] > self.y_outlet + tol)
         if sel.sum() < 3:
             return None
         return float(metrics.heap_angle(np.abs(pts[sel, 0]), pts[sel, 1], x_min=lo, x_max=hi))

@@ -183,7 +183,13 @@ def clean_loop(xy: np.ndarray, tags: np.ndarray, gap: float) -> tuple[np.ndarray
         i = int(worst[0])
         keep = np.ones(n, dtype=bool)
         keep[i] = False
-        # segment i-1 now runs to vertex i+1 and keeps its tag
+        # segment i-1 now runs to vertex i+1 with the tag of the longer of the two it
+        # replaces (always the first one's would creep a wall's tag along a free surface by a
+        # segment at every remesh)
+        prev, nxt = (i - 1) % n, (i + 1) % n
+        if np.linalg.norm(xy[nxt] - xy[i]) > np.linalg.norm(xy[i] - xy[prev]):
+            tags = tags.copy()
+            tags[prev] = tags[i]
         xy, tags = xy[keep], tags[keep]
     return xy, tags
 
