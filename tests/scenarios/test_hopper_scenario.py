@@ -245,3 +245,20 @@ def test_a_numerical_failure_is_recovered_from_the_last_good_state(tmp_path, mon
                          COARSE + ["run.discharge_time=0.5", "run.max_recoveries=0"])
     with pytest.raises(RunFailed, match="injected"):
         run(strict, tmp_path / "s", progress=False, quiet=True)
+
+
+def test_a_flat_silo_runs_down_to_a_residual_heap(tmp_path):
+    """Thesis sec. 3.3.1: a flat-bottomed silo flows in funnel flow until the residual
+    material on its floor stands at about the internal friction angle (the thesis finds it
+    fluctuating around phi_c). Reduced: a 0.3 m silo with 4 kg, 20 mm cells."""
+    sc = config.load(DEMOS / "flat_silo.toml",
+                     ["hopper.bin_width=0.3", "hopper.outlet_width=0.06", "hopper.fill_mass=4.0",
+                      "hopper.cell_size=0.02", "run.arching_window=0.5", "run.fields_every=0",
+                      "output.render=false", "output.plots=false"])
+    s = run(sc, tmp_path / "silo", progress=False, quiet=True)
+    assert s["stop_reason"] == "stopped" and not s["arching"]
+    assert 0.2 * s["charge_kg"] < s["discharged_kg"] < 0.95 * s["charge_kg"]
+    assert s["mfi"] is None and s["q_m_kg_s"] > 0
+    # a heap of frictional material: steeper than 25 deg, not steeper than phi_c + 10 deg
+    assert 25.0 < s["heap_angle_deg"] < 57.3
+    assert abs(s["mass_balance_error"]) < 5e-3
