@@ -60,14 +60,15 @@ def test_summary_has_the_contract_keys(widths):
 
 
 def test_narrow_outlet_arches_and_wide_one_flows(tmp_path):
-    narrow = _run(tmp_path, "narrow", ["hopper.half_angle_deg=24.4", "hopper.outlet_width=0.012",
-                                       "hopper.opening=\"slide\"", "run.discharge_time=3.0",
-                                       "run.arching_window=0.5"])
+    # the shipped chapter 3 scenario (mu = 24.4 deg, plates slid open), reduced
+    narrow = _run(tmp_path, "narrow", ["hopper.fill_mass=none", "hopper.outlet_width=0.012",
+                                       "run.discharge_time=3.0", "run.arching_window=0.5"],
+                  scenario="arching_hopper.toml")
     assert narrow["arching"] and narrow["stop_reason"] == "arching"
     assert narrow["q_m_kg_s"] < 0.1 * narrow["arching_reference_kg_s"]
     assert abs(narrow["mass_balance_error"]) < 5e-3
-    wide = _run(tmp_path, "wide", ["hopper.half_angle_deg=24.4", "hopper.outlet_width=0.08",
-                                   "hopper.opening=\"slide\"", "run.discharge_time=0.8"])
+    wide = _run(tmp_path, "wide", ["hopper.fill_mass=none", "hopper.outlet_width=0.08",
+                                   "run.discharge_time=0.8"], scenario="arching_hopper.toml")
     assert not wide["arching"] and wide["q_m_kg_s"] > 0.5 * wide["arching_reference_kg_s"]
 
 
