@@ -383,7 +383,11 @@ class HopperDischarge(Experiment):
         if t[-1] < 1.5 * w:
             return None
         ref = self.arching_reference()
-        slow = flow_has_stopped(t, m, window=w, rate=ref / 10.0)
+        # the same measure as the verdict of :meth:`summary`: the rate fitted over the last
+        # window (a decaying trickle must not pass for flow at the check and for an arch in
+        # the summary)
+        slow = flow_has_stopped(t, m, window=w, rate=ref / 10.0) or \
+            self._last_window(t, m, w).q < ref / 10.0
         if slow and (r.stop_on_arching or r.stop_when_stopped):
             covered = self.outlet_covered(solver)
             if covered and r.stop_on_arching:
@@ -417,7 +421,7 @@ class HopperDischarge(Experiment):
         # arched: at the end the rate is below a tenth of the flowing reference with material
         # over the outlet (sec. 3.3.2), whether it never flowed or flowed and then stopped
         arching = stop_reason == "arching" or bool(
-            stop_reason not in ("empty", "stopped") and t[-1] >= 1.5 * w
+            stop_reason not in ("empty", "stopped", "flowing") and t[-1] >= 1.5 * w
             and metrics.is_arching(final.q, arch_ref) and self.outlet_covered(solver))
         if arching:
             win = final  # the thesis's "almost zero" rate
