@@ -21,8 +21,9 @@ What a run does:
 4. **Discharge**: material that has passed the outlet is removed a little below it and its
    mass booked (the scale of the rig); the mesh is remeshed when cells distort. The run stops
    at ``discharge_time``, when the outlet has arched (the rate over ``arching_window`` below a
-   tenth of the Eq. 4.5 throughput, sec. 3.3.2), when less than ``stop_when_empty`` of the
-   charge is left, or when the flow has stopped after flowing (a silo's residual heap).
+   tenth of the Eq. 4.5 throughput with material over the outlet, sec. 3.3.2), when less than
+   ``stop_when_empty`` of the charge is left, or when the flow has stopped with the outlet
+   clear (a silo's residual heap).
 
 What it measures (sampled every ``record_every`` s): the cumulative mass that has crossed the
 outlet plane m_t(t) (the thesis integrates the flux through the outlet, sec. 2.5.1); the
