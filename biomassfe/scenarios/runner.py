@@ -167,8 +167,9 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
     """Run ``sc`` into ``out`` and return ``summary.json``'s content.
 
     Raises :class:`ScenarioError` for bad input (before anything runs), :class:`RunFailed`
-    when the simulation failed (summary.json then says so), and ``KeyboardInterrupt`` after
-    saving a checkpoint on Ctrl-C.
+    when the simulation failed beyond ``run.max_recoveries`` (summary.json then says so), and
+    ``KeyboardInterrupt`` on Ctrl-C (the last checkpoint is kept as it was: the interrupted
+    step may be half done).
     """
     from biomassfe.solver import SolverError
     from biomassfe.solver.checkpoint import restart
