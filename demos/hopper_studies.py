@@ -44,9 +44,10 @@ STUDIES = {
 #: the W_cr design chart (thesis Fig. 4.5b): a search per (mu, phi_w)
 WCR_CHART = [(mu, pw) for mu in (24.4, 36.0, 45.0) for pw in (8.5, 20.0, 30.0)]
 for _mu, _pw in WCR_CHART:
+    # the chart's searches to +-1 mm (the thesis's Fig. 4.5b is a contour map)
     STUDIES[f"wcr_chart_mu{_mu:g}_phiw{_pw:g}"] = (
         "wcr", "arching_hopper.toml", [f"hopper.half_angle_deg={_mu!r}",
-                                       f"hopper.wall_friction_deg={_pw!r}"])
+                                       f"hopper.wall_friction_deg={_pw!r}"], 1e-3)
 
 
 def run_studies(out: Path, names: list[str], comm) -> None:
@@ -66,7 +67,8 @@ def run_studies(out: Path, names: list[str], comm) -> None:
             if (folder / "summary.json").is_file():
                 continue
             try:
-                critical_width(SC / file, folder, overrides=rest[0], comm=comm)
+                critical_width(SC / file, folder, overrides=rest[0], comm=comm,
+                               tol=rest[1] if len(rest) > 1 else 5e-4)
             except RuntimeError as exc:
                 if comm.rank == 0:
                     (folder / "failed.txt").write_text(str(exc) + "\n")
