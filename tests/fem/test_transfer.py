@@ -218,14 +218,21 @@ def test_mass_of_piecewise_constant_density_on_hopper(method, raw_tol):
     assert rep.correction == pytest.approx(1.0, abs=raw_tol)
     m_new = RHO_P * np.sum(new.cell_areas() / (1.0 + res.state.void_ratio))
     assert m_new == pytest.approx(rep.mass_before, rel=1e-12)
-    # Averaging keeps the void ratio within the old range (a bounded, monotone transfer).
-    assert e.min() - 1e-9 <= res.state.void_ratio.min() <= res.state.void_ratio.max() <= e.max()
-
     raw = transfer_cell_state(
         old, new, st, DECLARED, particle_density=RHO_P, method=method, conservative="none"
     )
     assert raw.report.correction == 1.0
     assert raw.report.mass_after == pytest.approx(rep.mass_after_raw, rel=1e-13)
+    # Averaging keeps the void ratio within the old range (a bounded, monotone transfer) ...
+    e_raw = raw.state.void_ratio
+    assert e.min() - 1e-9 <= e_raw.min() <= e_raw.max() <= e.max() + 1e-9
+    # ... and the global correction scales every solid fraction 1 / (1 + e) by one factor, so
+    # the range moves with it: a cell that sampled the smallest old void ratio may end just
+    # below it (by 0.05 % of 1 + e for a 0.05 % correction), never by more.
+    c = rep.void_ratio_correction
+    lo, hi = (1.0 + e.min()) / c - 1.0, (1.0 + e.max()) / c - 1.0
+    assert lo - 1e-9 <= res.state.void_ratio.min() <= res.state.void_ratio.max() <= hi + 1e-9
+    assert res.state.void_ratio == pytest.approx((1.0 + e_raw) / c - 1.0, rel=1e-12)
 
 
 def test_twenty_remesh_cycles_of_a_sheared_column():
