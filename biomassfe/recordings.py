@@ -85,11 +85,33 @@ Unit checks (heuristics, documented so a user can predict them)
 * Percent strains: ``axial_strain`` or ``volumetric_strain`` beyond 1 in magnitude is impossible
   as a nominal compressive strain (and implausible in extension) and is taken to be percent.
   ``shear_strain`` is exempt: long ring-shear surrogates legitimately exceed 1.
+* Strain sign: compression positive holds for strains as for stresses, so a sample shortens
+  under a rising axial load. Taking row ``i`` where the load peaks (``axial_stress_Pa`` of an
+  oedometer, ``mean_stress_Pa`` of an isotropic test, ``|deviator_stress_Pa|`` of a triaxial
+  test, with the sign of the deviator), a recording is refused as tension-positive strains when
+  the strain there (``axial_strain``; ``volumetric_strain`` for isotropic tests) has moved from
+  the first row against the load by more than half the strain column's range: the sample
+  would swell under load. A test that starts loaded and is unloaded peaks at its first row and
+  is not affected.
+* Void ratio against the strains: where a recording has ``void_ratio`` and the volumetric
+  strain (``volumetric_strain``; ``axial_strain`` of an oedometer, whose radial strain is
+  zero), every row must satisfy ``void_ratio = e0 - (1 + e0) volumetric_strain`` within
+  ``0.005 + 0.1 * R``, ``R`` being the larger range of the two sides (laboratory noise of a
+  few percent of the ranges passes). Strains in percent that stay below 1 in magnitude
+  (``0.3`` for 0.3 %) make the right-hand side change a hundred times too much and are caught
+  here, as are a void-ratio column and an ``# e0:`` that do not belong together.
+
+Files
+-----
+A recording is a regular file of at most :data:`MAX_RECORDING_BYTES` (200 MB), UTF-8 (a byte
+order mark is accepted), with comma-separated values. :func:`read_recordings` reads several and
+refuses the same file twice (the same path, or files with identical contents).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import re
 from dataclasses import dataclass, field
@@ -99,6 +121,9 @@ import numpy as np
 
 FORMAT_VERSION = 1
 SIGN = "compression_positive"
+
+#: the largest recording file read, in bytes (200 MB; laboratory recordings are far smaller)
+MAX_RECORDING_BYTES = 200_000_000
 
 #: The columns a recording of each test may have, in the order they are written.
 TEST_COLUMNS: dict[str, tuple[str, ...]] = {
@@ -319,18 +344,83 @@ def _parse_value(text: str) -> str | float:
     return v
 
 
-def read_recording(path) -> Recording:
-    """Read and validate a recording; :class:`RecordingError` names the file and line."""
+def _read_bytes(path) -> bytes:
+    """The contents of a recording file: a regular file of at most MAX_RECORDING_BYTES."""
     path_s = str(path)
+    p = Path(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise RecordingError(f"not a UTF-8 text file ({exc.reason})", path=path_s) from None
+        if p.exists() and not p.is_file():
+            what = "a folder" if p.is_dir() else "a device, pipe or socket"
+            raise RecordingError(f"not a regular file ({what}); a recording is a CSV file",
+                                 path=path_s)
+        size = p.stat().st_size
+        if size > MAX_RECORDING_BYTES:
+            raise RecordingError(f"{size} bytes is larger than a recording may be "
+                                 f"({MAX_RECORDING_BYTES / 1e6:g} MB at most)", path=path_s)
+        with p.open("rb") as fh:
+            data = fh.read(MAX_RECORDING_BYTES + 1)
     except OSError as exc:
         raise RecordingError(f"cannot read: {exc.strerror or exc}", path=path_s) from None
+    if len(data) > MAX_RECORDING_BYTES:
+        raise RecordingError(f"the file grew larger than a recording may be "
+                             f"({MAX_RECORDING_BYTES / 1e6:g} MB at most)", path=path_s)
+    return data
+
+
+def read_recording(path) -> Recording:
+    """Read and validate a recording; :class:`RecordingError` names the file and line."""
+    rec, _ = _read(path)
+    return rec
+
+
+def _read(path) -> tuple[Recording, bytes]:
+    path_s = str(path)
+    data = _read_bytes(path)
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"not a UTF-8 text file ({exc.reason})", path=path_s) from None
     rec = _parse(text, path_s)
     validate(rec)
-    return rec
+    return rec, data
+
+
+def read_recordings(paths) -> list[Recording]:
+    """Read and validate several recordings; the same file given twice is refused.
+
+    Two paths are the same file when they resolve to the same file or when the files have
+    identical contents (a copy counts once: it carries no independent data).
+    """
+    recs: list[Recording] = []
+    seen_path: dict[Path, str] = {}
+    seen_hash: dict[str, str] = {}
+    for path in paths:
+        path_s = str(path)
+        try:
+            key = Path(path).resolve()
+        except OSError:
+            key = Path(path).absolute()
+        if key in seen_path:
+            raise RecordingError(f"given twice: the same file as {seen_path[key]}; each "
+                                 "recording may be given once", path=path_s)
+        seen_path[key] = path_s
+        rec, data = _read(path)
+        digest = hashlib.sha256(data).hexdigest()
+        if digest in seen_hash:
+            raise RecordingError(f"identical to {seen_hash[digest]} (same contents); each "
+                                 "recording may be given once", path=path_s)
+        seen_hash[digest] = path_s
+        recs.append(rec)
+    return recs
+
+
+def _separator_hint(raw: str) -> str:
+    """A hint naming the separator a line that is not comma-separated uses ('' if none)."""
+    for sep, name in ((";", "';'"), ("\t", "tab")):
+        if sep in raw:
+            return (f"; separator {name} found: recordings use commas (',') between values "
+                    "and '.' as the decimal point")
+    return ""
 
 
 def _parse(text: str, path: str) -> Recording:
@@ -360,6 +450,9 @@ def _parse(text: str, path: str) -> Recording:
                              path=path, line=len(lines))
     header_line = i + 1
     header = [h.strip() for h in lines[i].split(",")]
+    if len(header) == 1 and _separator_hint(lines[i]):
+        raise RecordingError(f"header row {lines[i].strip()!r} is not comma-separated"
+                             + _separator_hint(lines[i]), path=path, line=header_line)
     if "biomassfe-recording" not in meta:
         raise RecordingError("missing '# biomassfe-recording: 1' (the first line of every "
                              "recording)", path=path, line=1, key="biomassfe-recording")
@@ -384,8 +477,8 @@ def _parse(text: str, path: str) -> Recording:
                                  line=k + 1)
         fields = raw.split(",")
         if len(fields) != ncol:
-            raise RecordingError(f"{len(fields)} values but the header has {ncol} columns",
-                                 path=path, line=k + 1)
+            raise RecordingError(f"{len(fields)} values but the header has {ncol} columns"
+                                 + _separator_hint(raw), path=path, line=k + 1)
         vals = []
         for name, tok in zip(header, fields, strict=True):
             tok = tok.strip()
@@ -538,6 +631,7 @@ def validate(rec: Recording) -> None:
             err(f"{_row_ref(rec, r)}void_ratio must be positive, got {e[r]!r}",
                 _row_line(rec, r), column="void_ratio")
     _check_units(rec, err)
+    _check_strains(rec, err)
 
 
 def _check_units(rec: Recording, err) -> None:
@@ -587,6 +681,62 @@ def _check_units(rec: Recording, err) -> None:
             err(f"{msg}: the stresses look like kPa throughout (columns and keys ending in _Pa "
                 "are in Pa); convert them, or add '# low_stress: yes' if the test really ran "
                 f"below {_LOW_PA:g} Pa", line, **kw)
+
+
+# per test: the load column and the strain that must follow it (see the unit checks)
+_LOAD_STRAIN = {"oedometer": ("axial_stress_Pa", "axial_strain"),
+                "isotropic": ("mean_stress_Pa", "volumetric_strain"),
+                "triaxial": ("deviator_stress_Pa", "axial_strain")}
+# per test: the column holding the volumetric strain
+_VOLUMETRIC = {"oedometer": "axial_strain", "isotropic": "volumetric_strain",
+               "triaxial": "volumetric_strain"}
+_VOID_ATOL = 0.005
+_VOID_RTOL = 0.1
+
+
+def _check_strains(rec: Recording, err) -> None:
+    """Strain sign against the load, and the void ratio against the volumetric strain."""
+    cols = rec.columns
+    pair = _LOAD_STRAIN.get(rec.test)
+    if pair and pair[0] in cols and pair[1] in cols and rec.n > 1:
+        load_name, strain_name = pair
+        load, eps = cols[load_name], cols[strain_name]
+        if rec.test == "triaxial":
+            i = int(np.argmax(np.abs(load)))
+            direction = float(np.sign(load[i]))
+        else:
+            i = int(np.argmax(load))
+            direction = 1.0 if load[i] > load[0] else 0.0
+        span = float(np.ptp(eps))
+        if direction and span > 0 and direction * (eps[i] - eps[0]) < -0.5 * span:
+            how = "swells under the rising load"
+            if rec.test == "triaxial":
+                how = ("lengthens under a compressive deviator stress" if direction > 0 else
+                       "shortens under an extensive deviator stress")
+            err(f"{_row_ref(rec, i)}column {strain_name!r} = {eps[i]!r} where {load_name!r} "
+                f"peaks ({load[i]:g} Pa): the sample {how}. Recordings are "
+                f"'# sign: {SIGN}' for strains as for stresses ({strain_name} > 0 when the "
+                "sample is compressed); negate the strain columns if they are tension "
+                "positive", _row_line(rec, i), column=strain_name)
+    vol = _VOLUMETRIC.get(rec.test)
+    if vol in cols and "void_ratio" in cols and isinstance(rec.meta.get("e0"), float):
+        e0 = float(rec.meta["e0"])
+        e = cols["void_ratio"]
+        pred = e0 - (1.0 + e0) * cols[vol]
+        tol = _VOID_ATOL + _VOID_RTOL * max(float(np.ptp(e)), float(np.ptp(pred)))
+        off = np.abs(e - pred)
+        if (off > tol).any():
+            r = int(np.argmax(off))
+            hint = ("check '# e0:', the void_ratio column and the strains (fractions, "
+                    "compression positive)")
+            change, change_pred = e0 - e[r], e0 - pred[r]
+            if change != 0 and 30.0 < change_pred / change < 300.0:
+                hint = (f"the strains look like percent: {vol} = {cols[vol][r]!r} is read "
+                        f"as a fraction ({cols[vol][r] * 100:g} %); strains are fractions, "
+                        "so divide percent strain columns by 100")
+            err(f"{_row_ref(rec, r)}void_ratio = {e[r]!r} but e0 - (1 + e0) {vol} = "
+                f"{pred[r]:.6g} (e0 = {e0:g}, {vol} = {cols[vol][r]!r}); they differ by "
+                f"more than {tol:.3g}: {hint}", _row_line(rec, r), column="void_ratio")
 
 
 # -- writing -----------------------------------------------------------------------------------

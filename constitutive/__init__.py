@@ -4,8 +4,13 @@
 >>> model = constitutive.get("hypoplastic", "pine-as-ground")
 """
 
+from ._numba_cache import ensure_cache_dir
+
+# before any kernel is defined: numba refuses njit(cache=True) without a writable cache folder
+ensure_cache_dir()
+
 # importing the model modules registers them
-from . import (  # noqa: F401
+from . import (  # noqa: E402, F401
     dp_mu_i,
     extensions,
     hypoplastic,
@@ -13,7 +18,7 @@ from . import (  # noqa: F401
     mohr_coulomb,
     von_mises,
 )
-from .base import (
+from .base import (  # noqa: E402
     MaterialModel,
     ParameterError,
     State,
@@ -24,8 +29,8 @@ from .base import (
     parameter_bounds,
     register,
 )
-from .parametersets import load as load_parameters
-from .parametersets import parameter_sets
+from .parametersets import load as load_parameters  # noqa: E402
+from .parametersets import parameter_sets  # noqa: E402
 
 __all__ = [
     "MaterialModel",

@@ -15,6 +15,15 @@ from pathlib import Path
 _DIR = Path(__file__).with_name("parameters")
 _UNIT_SUFFIXES = {"_kPa": 1e3, "_MPa": 1e6, "_GPa": 1e9, "_mm": 1e-3}
 
+#: fields of a model that a parameter set may leave out (numerical settings, whose defaults
+#: apply); with ``resolve(..., complete=True)`` a set that leaves out any other field of its
+#: model's parameters is refused (the commands ask for complete sets)
+OPTIONAL = {
+    "hypoplastic": ("p_floor", "integrator", "rtol", "max_substeps"),
+    "dp_mu_i": ("tol", "max_iterations"),
+    "mohr_coulomb": ("tension_cutoff",),
+}
+
 
 @dataclasses.dataclass(frozen=True)
 class ParameterSet:
@@ -83,10 +92,23 @@ def _all() -> dict[str, ParameterSet]:
 
 def read_file(path: str | Path, model: str) -> ParameterSet:
     """The first ``[[set]]`` of ``model`` in a TOML file (a ``fitted.toml`` that ``biomassfe
-    calibrate`` wrote, or a copy of a file of ``constitutive/parameters/``)."""
+    calibrate`` wrote, or a copy of a file of ``constitutive/parameters/``).
+
+    Raises ``FileNotFoundError`` for a path that is not an existing regular file and
+    ``ValueError`` (naming the file) for a file that is not valid TOML or has no such set.
+    """
     path = Path(path)
-    with path.open("rb") as fh:
-        data = tomllib.load(fh)
+    if not path.exists():
+        raise FileNotFoundError(f"parameter file {path} does not exist")
+    if not path.is_file():
+        raise FileNotFoundError(f"parameter file {path} is not a regular file")
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not a valid TOML file: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a UTF-8 text file ({exc.reason})") from None
     sets = [ps for ps in _sets_of(data, str(path), required=("model", "parameters"))
             if ps.model == model]
     if not sets:
@@ -94,27 +116,38 @@ def read_file(path: str | Path, model: str) -> ParameterSet:
     return sets[0]
 
 
-def resolve(spec: str, model: str, base: str | Path | None = None):
+def resolve(spec: str, model: str, base: str | Path | None = None, *, complete: bool = False):
     """``(parameters, ParameterSet)`` for ``spec``: a named set or a path to a TOML file of
     ``[[set]]`` tables (relative paths against ``base``). Unknown parameters or values out of
-    range raise (``ParameterError`` names the field)."""
+    range raise (``ParameterError`` names the field); a path that does not exist raises
+    ``FileNotFoundError``. With ``complete`` a set that leaves out a field of the model other
+    than the numerical settings of :data:`OPTIONAL` raises ``ValueError`` naming the keys."""
     path = Path(spec)
     if base is not None and not path.is_absolute():
         path = Path(base) / path
     if spec not in _all() and (path.suffix == ".toml" or path.exists()):
-        if not path.is_file():
-            raise FileNotFoundError(f"parameter file {path} does not exist")
         ps = read_file(path, model)
     else:
         if spec not in _all():
-            raise KeyError(f"unknown parameter set {spec!r}; available: {sorted(_all())}")
+            raise KeyError(f"unknown parameter set {spec!r}; available: {sorted(_all())} "
+                           "(or give a [[set]] TOML file)")
         ps = _all()[spec]
         if ps.model != model:
             raise ValueError(f"parameter set {spec!r} is for model {ps.model!r}, not {model!r}")
-    return _build(ps), ps
+    return _build(ps, complete=complete), ps
 
 
-def _build(ps: ParameterSet):
+def missing_keys(ps: ParameterSet) -> list[str]:
+    """Fields of ``ps.model``'s parameters that ``ps`` leaves out, besides :data:`OPTIONAL`."""
+    from .base import model_class
+
+    cls = model_class(ps.model).Parameters
+    optional = set(OPTIONAL.get(ps.model, ()))
+    return [f.name for f in dataclasses.fields(cls)
+            if f.name not in ps.values and f.name not in optional]
+
+
+def _build(ps: ParameterSet, complete: bool = False):
     from .base import model_class
 
     cls = model_class(ps.model).Parameters
@@ -122,7 +155,13 @@ def _build(ps: ParameterSet):
     unknown = set(ps.values) - known
     if unknown:
         raise ValueError(f"{ps.file} ({ps.name}): unknown parameters {sorted(unknown)} for "
-                         f"{ps.model}")
+                         f"{ps.model}; known: {sorted(known)}")
+    missing = missing_keys(ps) if complete else []
+    if missing:
+        optional = OPTIONAL.get(ps.model, ())
+        raise ValueError(f"{ps.file} ({ps.name}): missing parameter(s) {missing} in "
+                         f"[set.parameters] for {ps.model}; every parameter must be given"
+                         + (f" (only {list(optional)} may be left out)" if optional else ""))
     return cls(**ps.values)
 
 

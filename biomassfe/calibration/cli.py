@@ -14,6 +14,11 @@ Writes into ``DIR``: ``fitted.toml`` (a ``[[set]]`` table in the format of
 oedometer recordings among the inputs is reported too (and, with ``--start-from-analytic``,
 used as the start); without ``--free`` only the analytic steps run.
 
+The input is checked before any fitting (:mod:`biomassfe.cli_checks`): ``--out`` must be a
+folder that can be written (files of the names above there are replaced), every recording must
+be valid and given once, ``--columns`` must name columns of every recording, ``--params`` must
+give every parameter of the model, and each ``# e0:`` must lie within the start set's limits.
+
 The lead's ``biomassfe/cli.py`` calls :func:`register` with its subparsers; ``python -m
 biomassfe.calibration.cli ...`` runs the same command stand-alone.
 """
@@ -30,7 +35,6 @@ from pathlib import Path
 import numpy as np
 
 import constitutive
-from constitutive.parametersets import resolve as resolve_parameters
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -67,7 +71,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="residual evaluations per start (default 30 per free parameter)")
     p.add_argument("--weights", default="", help="comma-separated weight per recording")
     p.add_argument("--name", default=None, help="name of the fitted set (default: START-fitted)")
-    p.add_argument("--out", type=Path, default=Path("calibration-out"), help="output folder")
+    p.add_argument("--out", type=Path, default=Path("calibration-out"),
+                   help="output folder; files of the same names there are replaced")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--oedometer-hs-n", action="store_true",
                    help="also estimate h_s and n from the oedometer recordings (Eq. 2.3)")
@@ -80,11 +85,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 # -- parameter files -------------------------------------------------------------------------
 def load_start(model: str, spec: str | None):
-    """The start parameters: None (defaults), a set name, or a TOML file of ``[[set]]`` tables."""
-    cls = constitutive.model_class(model).Parameters
-    if spec is None:
-        return cls(), None
-    params, ps = resolve_parameters(spec, model)
+    """The start parameters: None (defaults), a set name, or a TOML file of ``[[set]]`` tables
+    (:func:`biomassfe.cli_checks.resolve_params`: a file must give every parameter)."""
+    from biomassfe.cli_checks import resolve_params
+
+    params, ps = resolve_params(model, spec)
+    if ps is None:
+        return params, None
     named = spec in constitutive.parameter_sets()
     return params, {"name": ps.name, "keys": list(ps.values), "material": ps.material,
                     "source": ps.source if named else ps.file}
@@ -188,19 +195,35 @@ def plot_fit(path: Path, rec, sims: dict, columns, title: str = "") -> None:
 # -- the command -----------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
     """Run ``biomassfe calibrate``; returns the exit code (0 ok, 2 bad input)."""
-    from biomassfe.recordings import RecordingError, read_recording
+    from biomassfe.cli_checks import (
+        UsageError,
+        check_max_rows,
+        check_output_dir,
+        check_recording_e0,
+    )
+    from biomassfe.recordings import RecordingError, read_recordings
 
     from . import fit as fitmod
     from .herle_gudehus import hs_n_from_recordings
 
     say = (lambda *a: None) if args.quiet else print
     try:
-        recs = [read_recording(p) for p in args.recordings]
+        check_max_rows(args.max_rows)
+        check_output_dir(args.out, "--out")
         start, start_info = load_start(args.model, args.params)
+        recs = read_recordings(args.recordings)
         free = [f.strip() for f in args.free.split(",") if f.strip()]
         bounds = _parse_bounds(args.bounds)
         ties = _parse_pairs(args.tie)
         columns = [c.strip() for c in args.columns.split(",") if c.strip()] or None
+        for c in columns or ():
+            for p, rec in zip(args.recordings, recs, strict=True):
+                if c not in rec.columns:
+                    raise UsageError(f"--columns {c}: no column {c!r} in {p}; it has "
+                                     f"{list(rec.columns)}")
+        label = f"{args.model}, {args.params or 'default parameters'}"
+        for rec in recs:
+            check_recording_e0(start, rec, label)
         weights = [float(w) for w in args.weights.split(",") if w.strip()] or None
     except (RecordingError, ValueError, KeyError, TypeError, OSError) as exc:
         print(f"biomassfe calibrate: {exc}", file=sys.stderr)

@@ -10,8 +10,12 @@
 
 ``diagnose`` prints a short plain-language verdict (and, unless ``--quiet``, a line per
 step), writes the JSON contract of :meth:`biomassfe.diagnose.pipeline.Diagnosis.as_dict` to
-``--json`` and figures plus ``report.md`` to ``--report``. Exit code 0 on a verdict (any
-verdict), 2 for invalid input (an unreadable recording, an unknown model or set).
+``--json`` (an existing file is replaced) and figures plus ``report.md`` to ``--report`` (a
+folder; files of the same names there are replaced). Exit code 0 on a verdict (any verdict), 2
+for invalid input (an unreadable recording or one given twice, an unknown model or set, a
+parameter file missing a parameter, an output path that cannot be written). The input is
+checked before the diagnosis starts (:mod:`biomassfe.cli_checks`), so no verdict is lost to an
+output path that cannot be written.
 
 ``diagnose-benchmark`` generates the synthetic cases (:mod:`biomassfe.diagnose.synthetic`),
 diagnoses them and prints the confusion matrix and the figures; with ``--out`` it writes
@@ -42,16 +46,19 @@ def register(subparsers) -> None:
     p.add_argument("recordings", nargs="+", type=Path, help="recording CSV files")
     p.add_argument("--model", default="hypoplastic", help="base constitutive model")
     p.add_argument("--params", default="pine-as-ground",
-                   help="named start parameter set (default: %(default)s)")
-    p.add_argument("--json", type=Path, default=None, help="write the diagnosis as JSON here")
+                   help="start parameter set: a name or a [[set]] TOML file, e.g. a fitted.toml "
+                        "of biomassfe calibrate (default: %(default)s)")
+    p.add_argument("--json", type=Path, default=None,
+                   help="write the diagnosis as JSON to this file (replaced if it exists)")
     p.add_argument("--report", type=Path, default=None,
-                   help="write figures and report.md into this folder")
+                   help="write figures and report.md into this folder (files of the same names "
+                        "are replaced)")
     p.add_argument("--mechanisms", default="",
                    help="comma-separated candidates (default: every applicable mechanism)")
     p.add_argument("--free", default="",
                    help="comma-separated base parameters to calibrate (default per model)")
     p.add_argument("--max-rows", type=int, default=None,
-                   help="rows per recording used while fitting (default 60)")
+                   help="rows per recording used while fitting (default 60; 0: all)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     p.add_argument("--time-budget", type=float, default=None, metavar="S",
                    help="seconds the candidate refits, held-out checks and standard errors "
@@ -82,11 +89,15 @@ def register(subparsers) -> None:
 
 
 def _settings(args):
+    from biomassfe.cli_checks import check_max_rows
+
     from .pipeline import Settings
 
     s = Settings(seed=int(getattr(args, "seed", 0) or 0))
-    if getattr(args, "max_rows", None):
-        s.max_rows = int(args.max_rows)
+    max_rows = getattr(args, "max_rows", None)
+    check_max_rows(max_rows)
+    if max_rows is not None:
+        s.max_rows = int(max_rows) or None
     budget = getattr(args, "time_budget", None)
     if budget is not None:
         if not budget > 0:
@@ -96,14 +107,28 @@ def _settings(args):
 
 
 def run(args) -> int:
-    from biomassfe.recordings import RecordingError, read_recording
+    from biomassfe.cli_checks import (
+        check_output_dir,
+        check_output_file,
+        check_recording_e0,
+        resolve_params,
+    )
+    from biomassfe.recordings import read_recordings
 
     from .pipeline import diagnose
     from .report import write_report
 
     try:
-        recs = [read_recording(p) for p in args.recordings]
-    except RecordingError as exc:
+        settings = _settings(args)
+        if args.json is not None:
+            check_output_file(args.json, "--json", inputs=args.recordings)
+        if args.report is not None:
+            check_output_dir(args.report, "--report")
+        start, _ = resolve_params(args.model, args.params)
+        recs = read_recordings(args.recordings)
+        for rec in recs:
+            check_recording_e0(start, rec, f"{args.model}, {args.params}")
+    except ValueError as exc:  # RecordingError and UsageError included
         print(f"biomassfe diagnose: {exc}", file=sys.stderr)
         return 2
     mechs = [m.strip() for m in args.mechanisms.split(",") if m.strip()] or None
@@ -111,7 +136,6 @@ def run(args) -> int:
     say = None if args.quiet else (lambda s: print(f"  {s}", flush=True))
     t0 = time.perf_counter()
     try:
-        settings = _settings(args)
         diag = diagnose(recs, args.model, args.params, free=free, mechanisms=mechs,
                         settings=settings, progress=say)
     except (KeyError, ValueError, TypeError) as exc:

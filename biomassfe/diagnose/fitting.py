@@ -40,6 +40,7 @@ from scipy import optimize
 import constitutive
 from biomassfe.calibration.fit import PENALTY, default_bounds, default_columns, subsample
 from biomassfe.recordings import QUANTITY_COLUMNS
+from constitutive.parametersets import resolve as resolve_parameters
 
 from .replayer import ReplayerSet, as_replayer_set
 
@@ -94,12 +95,13 @@ class Param:
 
 
 def base_start(model_name: str, params) -> object:
-    """The start parameter dataclass: a set name, a mapping, a dataclass or None (defaults)."""
+    """The start parameter dataclass: a set name or a ``[[set]]`` TOML file, a mapping, a
+    dataclass or None (defaults)."""
     cls = constitutive.model_class(model_name).Parameters
     if params is None:
         return cls()
     if isinstance(params, str):
-        return constitutive.load_parameters(params, model=model_name)
+        return resolve_parameters(params, model_name)[0]
     if isinstance(params, Mapping):
         return cls(**params)
     if isinstance(params, cls):

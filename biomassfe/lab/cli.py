@@ -12,7 +12,11 @@
     biomassfe element replay kfs_TMD1.csv --params kfs-published
 
 Each writes ``<test>.csv`` (recording format) and ``<test>.png`` into ``--out`` (default
-``outputs/element``) and prints a summary. Stresses accept ``Pa``, ``kPa`` or ``MPa`` suffixes.
+``outputs/element``; files of those names there are replaced) and prints a summary. Stresses
+accept ``Pa``, ``kPa`` or ``MPa`` suffixes. ``--params`` takes a named set or a ``[[set]]``
+TOML file such as the ``fitted.toml`` of ``biomassfe calibrate``. The input is checked before
+anything runs (:mod:`biomassfe.cli_checks`): the parameters, ``--set`` keys, ``--e0`` (or the
+recording's ``# e0:``) against the model's limits, and that ``--out`` can be written.
 """
 
 from __future__ import annotations
@@ -69,13 +73,14 @@ def _model_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("model")
     g.add_argument("--model", default="hypoplastic", help="constitutive model (default: "
                    "%(default)s)")
-    g.add_argument("--params", default="pine-as-ground", help="named parameter set (default: "
+    g.add_argument("--params", default="pine-as-ground", help="named parameter set or a "
+                   "[[set]] TOML file, e.g. a fitted.toml of biomassfe calibrate (default: "
                    "%(default)s)")
     g.add_argument("--set", dest="overrides", action="append", type=_override, default=[],
                    metavar="KEY=VALUE", help="override a model parameter (repeatable), e.g. "
                    "--set rtol=1e-6 --set integrator=euler")
-    p.add_argument("--out", default="outputs/element", help="output folder (default: "
-                   "%(default)s)")
+    p.add_argument("--out", default="outputs/element", help="output folder; files of the same "
+                   "names there are replaced (default: %(default)s)")
     p.add_argument("--no-plot", action="store_true", help="write the CSV only")
 
 
@@ -191,19 +196,30 @@ def compare(rec, model_rec) -> dict[str, tuple[float, float]]:
 def run(args) -> int:
     """Run one ``element`` subcommand; returns the exit status."""
     import constitutive
+    from biomassfe.cli_checks import (
+        check_e0,
+        check_output_dir,
+        check_recording_e0,
+        resolve_params,
+    )
     from biomassfe.recordings import RecordingError, read_recording, write_recording
     from constitutive import ParameterError
 
     from .element import ConvergenceError, ProgramError, replay, run_program
     from .plot import plot_recording
 
-    out = Path(args.out)
     try:
-        model = constitutive.get(args.model, args.params, **dict(args.overrides))
+        params, _ = resolve_params(args.model, args.params, args.overrides)
+        out = check_output_dir(args.out, "--out")
+        model = constitutive.get(args.model, params)
         label = f"{args.model}, {args.params}"
-        t0 = time.perf_counter()
         if args.element_test == "replay":
             rec = read_recording(args.recording)
+            check_recording_e0(params, rec, label)
+        else:
+            check_e0(params, args.e0, f"--e0 {args.e0:g}", label)
+        t0 = time.perf_counter()
+        if args.element_test == "replay":
             model_rec = replay(model, rec, substeps_per_row=args.substeps_per_row)
             elapsed = time.perf_counter() - t0
             stem = Path(args.recording).stem

@@ -38,6 +38,8 @@ def test_round_trip_exact_with_shortest_repr(tmp_path):
     rng = np.random.default_rng(7)
     cols = {"time_s": np.arange(5.0), "volumetric_strain": rng.uniform(0, 0.1, 5),
             "mean_stress_Pa": rng.uniform(1e3, 1e5, 5), "void_ratio": rng.uniform(0.5, 1, 5)}
+    # a void ratio that belongs to the strains (validate checks e = e0 - (1 + e0) eps_v)
+    cols["void_ratio"] = 0.9 - 1.9 * cols["volumetric_strain"] + 1e-3 * cols["void_ratio"]
     rec = make_recording("isotropic", cols, e0=0.9, control="mean_stress; isotropic")
     write_recording(tmp_path / "x.csv", rec, digits=None)
     back = read_recording(tmp_path / "x.csv")
