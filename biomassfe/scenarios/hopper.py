@@ -297,17 +297,7 @@ class HopperDischarge(Experiment):
         c = solver.centroid
         below = c[:, 1] < self.y_outlet
         local = np.array([float(solver.cell_mass[below].sum()), float(solver.cell_mass.sum())])
-        band = np.abs(c[:, 1] - self.y_outlet) <= 0.5 * self.h_out
-        xb = np.abs(c[band, 0])
-        k = np.clip((xb / (0.5 * self.W) * self._n_x).astype(int), 0, self._n_x - 1)
-        in_w = xb <= 0.5 * self.W
-        vy = solver.v[solver.cells[band]].mean(axis=1)[:, 1]
-        area = np.abs(solver.area[band])
-        rho = solver.density()[band]
-        prof = np.zeros((3, self._n_x))
-        np.add.at(prof[0], k[in_w], area[in_w])
-        np.add.at(prof[1], k[in_w], (area * rho)[in_w])
-        np.add.at(prof[2], k[in_w], (area * vy)[in_w])
+        prof = self._outlet_points(solver, c)
         vw, vc = self._speeds(solver)
         red = solver.dmesh.allreduce(np.concatenate([local, prof.ravel(), vw.ravel(),
                                                      vc.ravel()]))
@@ -331,6 +321,48 @@ class HopperDischarge(Experiment):
         s.outlet_vy.append(vyb)
         s.v_wall.append(v_w)
         s.v_centre.append(v_c)
+
+    def _outlet_points(self, solver, centroid) -> np.ndarray:
+        """Per outlet bin: (cells containing the bin's point on the outlet line, sum of their
+        bulk densities, sum of the vertical velocity interpolated there), this rank's part.
+
+        The profile is sampled at points (the bin centres on the outlet line, both sides for a
+        full model), each in the cell that contains it: a point in no cell has no material
+        over it at that instant. (Sampling the cells whose centroids fall in a band instead
+        leaves a bin narrower than the cells without a centroid at most instants, which read
+        as no material and lowered the flux by about a factor of three.)"""
+        xs = self._x_bins()
+        k = np.arange(self._n_x)
+        if not self.g.half:
+            xs, k = np.concatenate([xs, -xs]), np.concatenate([k, k])
+        prof = np.zeros((3, self._n_x))
+        near = np.flatnonzero(np.abs(centroid[:, 1] - self.y_outlet) <= 2.0 * self.h_out)
+        if near.size == 0:
+            return prof
+        tri = solver.cells[near]
+        a, b, cc = (solver.x[tri[:, i]][:, None, :] for i in range(3))  # (m, 1, 2)
+        p = np.stack([xs, np.full_like(xs, self.y_outlet)], axis=1)[None, :, :]  # (1, n, 2)
+
+        def cross(u, w):
+            return u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]
+
+        d = cross(b - a, cc - a)  # (m, 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            l1 = cross(b - p, cc - p) / d
+            l2 = cross(cc - p, a - p) / d
+        l3 = 1.0 - l1 - l2
+        tol = -1e-9
+        inside = (l1 >= tol) & (l2 >= tol) & (l3 >= tol) & (d != 0.0)  # (m, n)
+        ci, pj = np.nonzero(inside)
+        if ci.size == 0:
+            return prof
+        vy = (l1[ci, pj] * solver.v[tri[ci, 0], 1] + l2[ci, pj] * solver.v[tri[ci, 1], 1]
+              + l3[ci, pj] * solver.v[tri[ci, 2], 1])
+        rho = solver.density()[near[ci]]
+        np.add.at(prof[0], k[pj], 1.0)
+        np.add.at(prof[1], k[pj], rho)
+        np.add.at(prof[2], k[pj], vy)
+        return prof
 
     def _speeds(self, solver) -> tuple[np.ndarray, np.ndarray]:
         """(count, sum of speed) per height bin at the wall and on the centre line (this
@@ -481,10 +513,10 @@ class HopperDischarge(Experiment):
             out["heap_angle_deg"] = self.heap_angle(solver)
         # the bulk density of what passes the outlet (flux-weighted over the profile) turns
         # the mass rate into the volume rate of the thesis's Fig. 6.7
-        speed = np.asarray(prof["speed"], float)
+        dens = np.asarray(prof["density"], float)
         flux = np.asarray(prof["flux"], float)
-        ok = np.isfinite(speed) & np.isfinite(flux) & (speed > 0)
-        rho_out = float(flux[ok].sum() / speed[ok].sum()) if ok.any() else None
+        ok = np.isfinite(dens) & np.isfinite(flux) & (flux > 0)
+        rho_out = float((flux[ok] * dens[ok]).sum() / flux[ok].sum()) if ok.any() else None
         out["outlet_density_kg_m3"] = rho_out
         out["q_V_m3_s"] = None if not rho_out or arching else win.q / rho_out
         mc = self.material.moisture_content

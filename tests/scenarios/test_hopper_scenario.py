@@ -59,6 +59,21 @@ def test_summary_has_the_contract_keys(widths):
     assert 0.0 <= s["mfi"] <= 1.0
 
 
+def test_outlet_profile_carries_the_discharge_rate(widths):
+    """The time-averaged flux across the outlet line, integrated over the width (x2 for the
+    half model, x the depth L), is the mass rate through the outlet; the density of what passes
+    is that of the charge (the outlet dilates a loose charge only slightly)."""
+    for w, s in widths.items():
+        prof = s["outlet_profile"]
+        x, flux = np.asarray(prof["x"]), np.asarray(prof["flux"])
+        dx = 0.5 * w / len(x)
+        q_profile = 2.0 * 0.4 * flux.sum() * dx
+        assert q_profile == pytest.approx(s["q_m_kg_s"], rel=0.2), (w, q_profile)
+        rho0 = s["initial_density_kg_m3"]
+        assert 0.6 * rho0 < s["outlet_density_kg_m3"] < 1.1 * rho0, s["outlet_density_kg_m3"]
+        assert s["q_V_m3_s"] == pytest.approx(s["q_m_kg_s"] / s["outlet_density_kg_m3"])
+
+
 def test_narrow_outlet_arches_and_wide_one_flows(tmp_path):
     # the shipped chapter 3 scenario (mu = 24.4 deg, plates slid open), reduced
     narrow = _run(tmp_path, "narrow", ["hopper.fill_mass=none", "hopper.outlet_width=0.012",
