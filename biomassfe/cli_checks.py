@@ -159,35 +159,70 @@ def _show(value) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
-def void_ratio_limit(params) -> float | None:
-    """The loosest void ratio a model can start from, or None where it has no such limit.
+def void_ratio_limit(params, p: float | None = None) -> float | None:
+    """The loosest void ratio a model can start from at mean pressure ``p`` (Pa, default and
+    at least its floor pressure ``p_floor``), or None where it has no such limit.
 
-    The hypoplastic model keeps grains looser than the loosest packing ``e_i`` at its floor
-    pressure ``p_floor`` out of contact: they carry no load, so no element test can start there.
+    The hypoplastic model keeps grains looser than the loosest packing ``e_i(p)`` out of
+    contact: they carry no load, so no element test can start there.
     """
     limits = getattr(params, "limit_void_ratios", None)
     if limits is None:
         return None
-    return float(limits(float(getattr(params, "p_floor", 0.0)))[2])
+    floor = float(getattr(params, "p_floor", 0.0))
+    return float(limits(floor if p is None else max(float(p), floor))[2])
 
 
-def check_e0(params, e0: float, where: str, label: str) -> None:
+def check_e0(params, e0: float, where: str, label: str, p: float | None = None) -> None:
     """``e0`` within the model's limits; ``where`` names it (``--e0 3``, ``FILE:4: '# e0: 3'``),
-    ``label`` the model and parameter set."""
+    ``label`` the model and parameter set.
+
+    Refused: ``e0`` above ``e_i`` at the floor pressure ``p_floor`` (no load can ever be
+    carried), and, where the starting mean pressure ``p`` (Pa) is given, ``e0`` above
+    ``e_i(p)`` (looser than the loosest packing at the pressure the test starts from).
+    """
     hi = void_ratio_limit(params)
+    e_i0 = getattr(params, "e_i0", None)
+    at_zero = f", e_i0 = {e_i0:g} at zero pressure" if e_i0 is not None else ""
     if hi is not None and e0 > hi:
-        e_i0 = getattr(params, "e_i0", None)
-        at_zero = f", e_i0 = {e_i0:g} at zero pressure" if e_i0 is not None else ""
         raise UsageError(
             f"{where}: looser than the loosest packing of {label} (e_i = {hi:.6g} "
             f"at p_floor = {getattr(params, 'p_floor', 0.0):g} Pa{at_zero}): "
             "grains that loose carry no load; allowed: (0, "
             f"{hi:.6g}], or a parameter set whose e_i0 is larger"
         )
+    hi_p = None if p is None else void_ratio_limit(params, p)
+    if hi_p is not None and e0 > hi_p:
+        raise UsageError(
+            f"{where}: e0 = {e0:.6g} is looser than the loosest packing of {label} at the "
+            f"starting pressure p = {p:.6g} Pa (e_i(p) = {hi_p:.6g}{at_zero}): the model "
+            f"cannot hold that state under load; allowed: (0, {hi_p:.6g}] at this pressure; "
+            "check '# e0:' (and the void_ratio column), or use a parameter set whose e_i0 is "
+            "larger (recalibrate e_i0)"
+        )
 
 
 def check_recording_e0(params, rec, label: str) -> None:
-    """:func:`check_e0` for the ``# e0:`` line of a recording, naming the file and line."""
-    line = None if rec.lines is None else rec.lines["meta"].get("e0")
+    """:func:`check_e0` for a recording at the start of its replay, naming the file and line.
+
+    ``# e0:`` is checked against ``e_i`` at ``p_floor``. Where the replay starts after
+    seating rows (:func:`biomassfe.lab.element.replay_start`), from the void ratio and mean
+    pressure of a later row, that void ratio is also checked against ``e_i`` at that
+    pressure. (A start from the first row slightly above ``e_i(p)`` is replayed: the model
+    clips the void ratio in its state factors to ``e_i(p)``.)
+    """
+    from biomassfe.lab.element import replay_start
+
+    try:
+        row, e_start, p = replay_start(rec)
+    except Exception:  # noqa: BLE001 - a recording the lab cannot start: checked at the start
+        row, e_start, p = 0, rec.e0, None
+    if row == 0:
+        line = None if rec.lines is None else rec.lines["meta"].get("e0")
+        where = f"{rec.path}:{line}" if line is not None else str(rec.path or "<recording>")
+        check_e0(params, rec.e0, f"{where}: '# e0: {rec.meta['e0']:g}'", label)
+        return
+    line = None if rec.lines is None else rec.lines["rows"][row]
     where = f"{rec.path}:{line}" if line is not None else str(rec.path or "<recording>")
-    check_e0(params, rec.e0, f"{where}: '# e0: {rec.meta['e0']:g}'", label)
+    check_e0(params, e_start, f"{where}: void ratio {e_start:.6g} at row {row + 1}, where the "
+             f"replay starts after {row} seating row(s) ('# e0: {rec.meta['e0']:g}')", label, p)

@@ -64,6 +64,16 @@ Examples: ``axial_stress; radial_strain zero``, ``axial_strain; radial_stress co
 compression)``, ``shear_strain; normal_stress constant; lateral_strain zero``,
 ``mean_stress; isotropic``.
 
+Zero load
+---------
+A stress-driven recording (oedometer driven by ``axial_stress_Pa``, isotropic by
+``mean_stress_Pa``) may start at zero load (seating) and be unloaded to zero. The model has no
+stiffness at zero stress, so a replay (:func:`biomassfe.lab.element.replay`) works above a
+seating floor, ``max(10 Pa, 3 x the noise deviation of the driven column)``, or
+``max(10 Pa, F)`` with an optional ``# seating_floor_Pa: F`` line: the leading rows below the
+floor are seating (not replayed, not fitted), and later targets below it are held at the
+floor. ``# e0:`` stays the void ratio at the first row.
+
 Unit checks (heuristics, documented so a user can predict them)
 ---------------------------------------------------------------
 * ``# units:`` when present must be ``SI`` (optionally followed by text, e.g. ``SI, strains as

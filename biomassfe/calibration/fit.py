@@ -165,6 +165,7 @@ def rmse(model, recordings: Sequence, columns=None) -> tuple[float, list[float]]
     ``columns``: None (defaults per recording), a list used for all, or one list per recording.
     A failed replay counts as :data:`PENALTY`.
     """
+    recordings = [_lab().without_seating(r) for r in recordings]
     cols = _columns_for(recordings, columns)
     sims = simulate(model, recordings)
     per = []
@@ -284,6 +285,8 @@ class FitResult:
         history: one dict per evaluation: parameter values and the RMSE.
         starts: for each start of a multi-start, its start values, final RMSE and cost.
         success, message: from the best least-squares run.
+        kept_start: the best run ended at a higher cost than the start's, so the start
+            parameters are returned (``success`` False, ``message`` says so, ``stderr`` inf).
         seconds: wall time.
     """
 
@@ -311,6 +314,7 @@ class FitResult:
     success: bool
     message: str
     seconds: float
+    kept_start: bool = False
 
     def summary(self) -> dict:
         """A JSON-ready summary (no arrays)."""
@@ -331,6 +335,7 @@ class FitResult:
             "n_evaluations": self.n_evaluations,
             "starts": self.starts,
             "success": self.success,
+            "kept_start": self.kept_start,
             "message": self.message,
             "seconds": self.seconds,
         }
@@ -418,7 +423,8 @@ def fit_parameters(
         raise ValueError("free: name at least one parameter to fit")
     if len(set(free)) != len(free):
         raise ValueError(f"free: parameters repeated in {free}")
-    recordings = list(recordings)
+    # seating rows (below the load a replay can follow) are not fitted
+    recordings = [_lab().without_seating(r) for r in recordings]
     if not recordings:
         raise ValueError("no recordings to fit")
     start = _resolve_start(model_name, start_params)
@@ -508,6 +514,8 @@ def fit_parameters(
         return np.concatenate([b * s for b, s in zip(blocks, scales, strict=True)])
 
     u0 = tr.to_u([start_values[n] for n in free])
+    f_start = fun(u0)
+    cost_start = 0.5 * float(f_start @ f_start)
     rng = np.random.default_rng(seed)
     starts_u = [u0]
     width = tr.hi - tr.lo
@@ -531,6 +539,15 @@ def fit_parameters(
             best = res
     assert best is not None
     values = dict(zip(free, map(float, tr.to_v(best.x)), strict=True))
+    message = str(best.message)
+    success = bool(best.success)
+    kept_start = bool(best.cost > cost_start)
+    if kept_start:
+        # never worse than the start: the optimiser's end is discarded
+        values = dict(start_values)
+        message = (f"the optimiser ended worse than its start (cost {best.cost:.6g} > "
+                   f"{cost_start:.6g}: {best.message}); the start parameters are returned")
+        success = False
     fitted = build(values).params
 
     # standard errors from the Jacobian at the optimum (transformed variables, then mapped)
@@ -549,6 +566,9 @@ def fit_parameters(
         with np.errstate(invalid="ignore", divide="ignore"):
             corr = cov_v / np.outer(sd, sd)
     except np.linalg.LinAlgError:
+        sd = np.full(p, math.inf)
+        corr = np.full((p, p), np.nan)
+    if kept_start:  # the Jacobian is of the optimiser's end, not of the start
         sd = np.full(p, math.inf)
         corr = np.full((p, p), np.nan)
     stderr = dict(zip(free, map(float, sd), strict=True))
@@ -578,8 +598,8 @@ def fit_parameters(
         rmse_start=tot_start, rmse_per_recording=per_end, rmse_per_recording_start=per_start,
         rmse_per_column=by_column(blocks_end), rmse_per_column_start=by_column(blocks_start),
         residuals=residuals, columns=cols, jacobian=J, n_evaluations=counter["n"],
-        history=history, starts=starts_info, bounds=bnd, success=bool(best.success),
-        message=str(best.message), seconds=time.perf_counter() - t_start)
+        history=history, starts=starts_info, bounds=bnd, success=success,
+        message=message, seconds=time.perf_counter() - t_start, kept_start=kept_start)
 
 
 def _blocks_on(model, recs, cols, ranges):
@@ -623,7 +643,7 @@ def fit_scalar(model_name: str, recordings: Sequence, start_params, name: str,
     """
     start = _resolve_start(model_name, start_params)
     cls = constitutive.model_class(model_name)
-    recs = [subsample(r, max_rows) for r in recordings]
+    recs = [subsample(_lab().without_seating(r), max_rows) for r in recordings]
     cols = _columns_for(recs, columns)
     lo, hi = map(float, bounds)
     if not lo < hi:

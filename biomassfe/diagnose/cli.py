@@ -115,7 +115,7 @@ def run(args) -> int:
     )
     from biomassfe.recordings import read_recordings
 
-    from .pipeline import diagnose
+    from .pipeline import ReplayFailure, diagnose
     from .report import write_report
 
     try:
@@ -138,6 +138,9 @@ def run(args) -> int:
     try:
         diag = diagnose(recs, args.model, args.params, free=free, mechanisms=mechs,
                         settings=settings, progress=say)
+    except ReplayFailure as exc:
+        print(f"biomassfe diagnose: {exc}", file=sys.stderr)
+        return 1
     except (KeyError, ValueError, TypeError) as exc:
         print(f"biomassfe diagnose: {exc}", file=sys.stderr)
         return 2

@@ -267,7 +267,9 @@ class Evaluator:
 
     ``full``: the recordings; ``fit``: their fitting rows (:func:`fit_rows`). Residuals are
     ``(sim - rec) / range`` with the range of the full recorded column; a failed replay gives
-    :data:`PENALTY` everywhere. ``n_evaluations`` counts replays of the whole set.
+    :data:`PENALTY` everywhere, for the optimiser only: :attr:`failures` says which replays of
+    the last call failed, and no misfit built on them is reported. ``n_evaluations`` counts
+    replays of the whole set.
     """
 
     def __init__(self, recordings: Sequence, replayer=None, columns=None,
@@ -290,6 +292,8 @@ class Evaluator:
         self.ranges = [column_ranges(r, c) for r, c in zip(self.full, self.columns, strict=True)]
         self.rows = [fit_rows(r, max_rows) for r in self.full]
         self.fit = [take_rows(r, i) for r, i in zip(self.full, self.rows, strict=True)]
+        #: per recording of the last :meth:`simulate`, why its replay failed (None: it ran)
+        self.failures: list[str | None] = []
         self.n_evaluations = 0
         self.n_full = 0
         self.seconds = 0.0
@@ -309,6 +313,8 @@ class Evaluator:
                 out.append(self.replayer.replay(model, rec, fast=which == "fit"))
             except Exception as exc:  # noqa: BLE001 - any model or lab failure is a misfit
                 out.append(exc)
+        self.failures = [str(x) or type(x).__name__ if isinstance(x, Exception) else None
+                         for x in out]
         self.seconds += time.perf_counter() - t0
         if which == "fit":
             self.n_evaluations += 1
@@ -334,6 +340,7 @@ class Evaluator:
 
     def blocks(self, model, which: str = "fit") -> list[np.ndarray]:
         if model is None:
+            self.failures = ["invalid parameter combination"] * len(self.recordings(which))
             return [np.full((len(c), r.n), PENALTY)
                     for r, c in zip(self.recordings(which), self.columns, strict=True)]
         return self.blocks_of(self.simulate(model, which), which)

@@ -55,6 +55,7 @@ from biomassfe.recordings import Recording, read_recording
 from . import candidates as cand
 from . import stats
 from .fitting import (
+    PENALTY,
     Evaluator,
     FitOutcome,
     ModelFactory,
@@ -128,6 +129,7 @@ class Candidate:
     local_gain: float = math.nan
     rmse_gain: float = math.nan
     accepted: bool = False
+    failed: str | None = None
     full_blocks: list[np.ndarray] | None = None
     evaluations: int = 0
     seconds_per_evaluation: float = 0.0
@@ -149,7 +151,7 @@ class Candidate:
                 "screen_delta_bic": _num(self.screen_delta_bic),
                 "heldout": self.heldout, "accepted": self.accepted,
                 "local_gain": _num(self.local_gain), "rmse_gain": _num(self.rmse_gain),
-                "description": self.description}
+                "failed": self.failed, "description": self.description}
 
 
 def _num(v) -> float | None:
@@ -252,8 +254,30 @@ def _ssr_weighted(blocks, masks=None) -> float:
     return float(np.mean(vals)) if vals else math.nan
 
 
+class ReplayFailure(RuntimeError):
+    """The base model cannot replay a recording: no verdict can be built on it."""
+
+
 def load_recordings(paths: Sequence) -> list[Recording]:
-    return [p if isinstance(p, Recording) else read_recording(p) for p in paths]
+    """The recordings, without their seating rows (:func:`biomassfe.lab.element.replay`)."""
+    from biomassfe.lab.element import without_seating
+
+    return [without_seating(p if isinstance(p, Recording) else read_recording(p))
+            for p in paths]
+
+
+def _require_replays(ev: Evaluator, names, what: str) -> None:
+    """Raise :class:`ReplayFailure` when a replay of the last full evaluation failed."""
+    bad = [(n, f) for n, f in zip(names, ev.failures, strict=True) if f is not None]
+    if bad:
+        lines = "; ".join(f"{n}: {f}" for n, f in bad)
+        raise ReplayFailure(f"{what} cannot replay {len(bad)} recording(s), so no verdict is "
+                            f"built: {lines}")
+
+
+def _failed_blocks(blocks) -> bool:
+    """Whether residual blocks hold a failed replay (every value the optimiser's penalty)."""
+    return blocks is None or any(b.size and bool(np.all(b == PENALTY)) for b in blocks)
 
 
 # -- the diagnosis ---------------------------------------------------------------------------
@@ -293,11 +317,21 @@ def diagnose(recordings: Sequence, model: str = "hypoplastic",
     fac0 = ModelFactory(model, start)
     bps = base_params(model, start, free)
     start_vals = {p.name: float(getattr(start, p.name)) for p in bps}
+    label = f"the base model ({model}, {params_name})"
+    start_full = ev.blocks(_build(fac0, start_vals), "full")
+    _require_replays(ev, names, label)
     base_fit = fit(fac0, ev, bps, start_vals, multistart=cfg.base_multistart,
                    keep=cfg.base_keep, budget=cfg.base_budget, seed=cfg.seed)
     base_values = base_fit.values
-    start_full = ev.blocks(_build(fac0, start_vals), "full")
     base_full = ev.blocks(_build(fac0, base_values), "full")
+    if any(f is not None for f in ev.failures):
+        # the calibrated point fails where the start ran: keep the start
+        base_values = dict(start_vals)
+        base_full = ev.blocks(_build(fac0, base_values), "full")
+        _require_replays(ev, names, label)
+    if rmse_of(base_full) > rmse_of(start_full):
+        # never worse than the start
+        base_values, base_full = dict(start_vals), start_full
     rmse_start = rmse_of(start_full)
     rmse_before = rmse_of(base_full)
     timing["calibration_s"] = time.perf_counter() - t0
@@ -399,8 +433,14 @@ def _screen(names_m, model, start, base_values, bps, fac0, ev: Evaluator,
         du = np.clip(u_b - pinv @ vec, 0.0, 1.0) - u_b
         c.screen_values = res.values
         c.screen_base = {p.name: p.to_v(u_b[j] + du[j]) for j, p in enumerate(bps)}
-        c.screen_rmse = rmse_of(pblocks)
-        c.screen_delta_bic, _ = stats.delta_bic(base_rows, _rows_of(pblocks), len(c.params))
+        if _failed_blocks(res.blocks):
+            c.failed = "its replays failed at every screened point"
+            c.screen_rmse, c.screen_delta_bic = math.nan, math.inf
+        else:
+            c.failed = None
+            c.screen_rmse = rmse_of(pblocks)
+            c.screen_delta_bic, _ = stats.delta_bic(base_rows, _rows_of(pblocks),
+                                                    len(c.params))
         c.evaluations += res.n_evaluations
         c.seconds_per_evaluation = res.seconds / max(res.n_evaluations, 1)
 
@@ -455,16 +495,24 @@ def _refit_fits(c, fac, names_p, base_values, start_vals, bps, base_full, ev, cf
     c.base_values = {p.name: res.values[p.name] for p in bps}
     c.values = {p: res.values[p] for p in names_p}
     full = ev.blocks(_build(fac, res.values), "full")
+    failed = [f for f in ev.failures if f is not None]
+    c.refitted = True
+    c._factory = fac  # noqa: SLF001
+    if failed:
+        # no misfit is built on failed replays: the candidate is reported as failed
+        c.failed = f"replay failed at the refitted parameters: {failed[0]}"
+        c.delta_bic, c.rmse, c.full_blocks = math.inf, math.nan, None
+        return
     # the refitted base with the mechanism off: a better-converged base is no mechanism
     off_full = ev.blocks(_build(fac, {**c.base_values, **c.switch_off}), "full")
+    if any(f is not None for f in ev.failures):
+        off_full = base_full
     ref = _rows_of(base_full)
     if _ssr_weighted(off_full) < _ssr_weighted(base_full):
         ref = _rows_of(off_full)
     c.delta_bic, c.n_eff = stats.delta_bic(ref, _rows_of(full), len(names_p))
     c.rmse = rmse_of(full)
     c.full_blocks = full
-    c.refitted = True
-    c._factory = fac  # noqa: SLF001
 
 
 def _refit_and_decide(cands, model, start, base_values, bps, base_full, base_fit, ev, cfg,

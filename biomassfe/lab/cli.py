@@ -181,12 +181,14 @@ def _fmt(name: str, v: float) -> str:
 
 def compare(rec, model_rec) -> dict[str, tuple[float, float]]:
     """Per column: RMS and largest difference of the model from the recording, relative to
-    the recorded range of the column."""
+    the recorded range of the column (the seating rows of a replay left out)."""
     out = {}
+    k = int(model_rec.meta.get("seating_rows", 0))  # seating rows are not compared
     for name, v in rec.columns.items():
         if name == "time_s":
             continue
-        m = model_rec.columns[name]
+        m = model_rec.columns[name][k:]
+        v = v[k:]
         span = float(np.ptp(v)) or float(np.abs(v).max()) or 1.0
         d = m - v
         out[name] = (float(np.sqrt(np.mean(d**2)) / span), float(np.abs(d).max() / span))
@@ -232,6 +234,11 @@ def run(args) -> int:
             print(f"replay of {args.recording} ({rec.test}, {rec.n} rows) with {label}: "
                   f"{elapsed:.2f} s")
             print(f"  control: {rec.control}")
+            if "seating_floor_Pa" in model_rec.meta:
+                m = model_rec.meta
+                print(f"  seating floor {m['seating_floor_Pa']:g} Pa: "
+                      f"{int(m['seating_rows'])} seating row(s) not replayed, "
+                      f"{int(m['floor_rows'])} later row(s) held at the floor")
             print("  column                 rms error   max error   (relative to the "
                   "recorded range)")
             for name, (rms, mx) in compare(rec, model_rec).items():

@@ -75,7 +75,16 @@ P0_DEFAULT = 10.0
 
 
 class ConvergenceError(RuntimeError):
-    """The mixed-control Newton iteration (or the model) failed at a step."""
+    """The mixed-control Newton iteration (or the model) failed at a step.
+
+    ``t``: the program time of the failed step's end, s (None where unknown); ``row``: in a
+    replay, the recording's row (0-based) being driven towards when it failed.
+    """
+
+    def __init__(self, message: str, *, t: float | None = None, row: int | None = None):
+        super().__init__(message)
+        self.t = t
+        self.row = row
 
 
 class ProgramError(ValueError):
@@ -506,10 +515,10 @@ class _Driver:
         if not (math.isfinite(float(st.stress[0].sum())) and math.isfinite(
                 float(st.void_ratio[0]))):
             raise ConvergenceError(f"{self.where}: the model returned a non-finite state at "
-                                   f"t = {t1:.6g} s")
+                                   f"t = {t1:.6g} s", t=t1)
         if getattr(self.model, "last_unconverged", 0):
             raise ConvergenceError(f"{self.where}: the model's substepping did not reach its "
-                                   f"tolerance at t = {t1:.6g} s (raise max_substeps)")
+                                   f"tolerance at t = {t1:.6g} s (raise max_substeps)", t=t1)
         if d0[3] == 0.0 and d0[4] == 0.0 and d0[5] == 0.0:
             # L is diagonal: F <- diag(exp(D dt)) F, exactly
             F = self.F
@@ -535,7 +544,7 @@ class _Driver:
         if depth >= self.max_split:
             raise ConvergenceError(f"{self.where}: Newton iteration did not converge in the "
                                    f"step t = {t0:.6g} .. {t1:.6g} s after {depth} step halvings"
-                                   f" ({ok})")
+                                   f" ({ok})", t=t1)
         tm = 0.5 * (t0 + t1)
         target_m = [0.5 * (a + b) for a, b in zip(target_a, target_b, strict=True)]
         self.step(ctx, target_a, target_m, t0, tm, depth + 1)
@@ -549,7 +558,8 @@ class _Driver:
             ratio = (1.0 + target[i]) / F[i, i]
             if ratio <= 0.0:
                 raise ConvergenceError(f"{self.where}: nominal strain target {target[i]!r} of "
-                                       f"{COMPONENTS[i]} inverts the material at t = {t1:.6g} s")
+                                       f"{COMPONENTS[i]} inverts the material at t = {t1:.6g} s",
+                                       t=t1)
             d[i] = math.log(ratio)
         dgam = None
         for c in ctx.known_shear:
@@ -882,13 +892,140 @@ def auto_substeps(kinds, table: np.ndarray, start: np.ndarray, p_min: float = P0
     return tuple(int(x) for x in np.clip(n, 1, max_substeps))
 
 
+#: the seating floor is at least this many noise standard deviations of the driven stress
+SEATING_NOISE_FACTOR = 3.0
+#: rows a recording needs for its noise to be estimated (:func:`noise_level`)
+NOISE_MIN_ROWS = 20
+# stress-driven tests that may start (and end) at zero load: the driven stress column
+_SEATED = {("oedometer", "axial_stress"): "axial_stress_Pa",
+           ("isotropic", "mean_stress"): "mean_stress_Pa"}
+# the column holding the volumetric strain, per test (the oedometer's radial strain is zero)
+_VOLUMETRIC = {"oedometer": "axial_strain", "isotropic": "volumetric_strain",
+               "triaxial": "volumetric_strain"}
+
+
+@dataclass(frozen=True)
+class Seating:
+    """Where a stress-driven recording is below the load the model can follow.
+
+    Attributes:
+        column: the driven stress column (None: the recording is not stress driven from
+            zero load, and nothing below applies).
+        floor_Pa: the seating floor, ``max(p_min, SEATING_NOISE_FACTOR * noise_Pa)``, or
+            ``max(p_min, F)`` where the header gives ``# seating_floor_Pa: F``.
+        noise_Pa: the noise standard deviation of the driven column (:func:`noise_level`).
+        rows: leading rows whose driven stress is below the floor (seating): the replay
+            starts at the first row at or above the floor; these rows are neither replayed
+            nor fitted.
+        clamped: later rows whose driven stress is below the floor (unloading to zero): the
+            model is driven to the floor there and held at it.
+    """
+
+    column: str | None
+    floor_Pa: float
+    noise_Pa: float
+    rows: int
+    clamped: tuple[int, ...]
+
+
+def noise_level(values, times=None) -> float:
+    """Noise standard deviation of a sampled signal, from its departures from the straight line
+    through the neighbouring rows (in ``times``, default the row index); 0 for fewer than
+    :data:`NOISE_MIN_ROWS` rows (a few load steps, where the path cannot be told from noise).
+
+    A load ramp at a constant rate lies on such lines, so corners and steps aside only the
+    noise departs from them; the median absolute departure (scaled to a deviation of white
+    noise) leaves the corners out.
+    """
+    v = np.asarray(values, dtype=float)
+    if v.size < NOISE_MIN_ROWS:
+        return 0.0
+    t = np.arange(v.size, dtype=float) if times is None else np.asarray(times, dtype=float)
+    span = t[2:] - t[:-2]
+    if (span <= 0).any():
+        return 0.0
+    w = (t[1:-1] - t[:-2]) / span
+    d = v[1:-1] - ((1.0 - w) * v[:-2] + w * v[2:])
+    mad = float(np.median(np.abs(d - np.median(d))))
+    gain = float(np.median(np.sqrt(1.0 + (1.0 - w) ** 2 + w ** 2)))
+    return 1.4826 * mad / gain
+
+
+def seating(recording: Recording, p_min: float = P0_DEFAULT) -> Seating:
+    """The seating of ``recording`` (see :class:`Seating` and :func:`replay`)."""
+    col = _SEATED.get((recording.test, recording.parsed_control().driven))
+    if col is None or col not in recording.columns:
+        return Seating(None, float(p_min), 0.0, 0, ())
+    v = np.asarray(recording.columns[col], dtype=float)
+    noise = noise_level(v, recording.columns.get("time_s"))
+    given = recording.meta.get("seating_floor_Pa")
+    if isinstance(given, float) and math.isfinite(given) and given > 0:
+        floor = max(float(p_min), given)
+    else:
+        floor = max(float(p_min), SEATING_NOISE_FACTOR * noise)
+    above = np.flatnonzero(v >= floor * (1.0 - 1e-6))  # a floor written to 10 digits
+    if above.size == 0 or above[0] >= v.size - 1:
+        raise RecordingError(
+            f"column {col!r} stays below the seating floor {floor:g} Pa "
+            f"(max(p_min = {p_min:g} Pa, {SEATING_NOISE_FACTOR:g} x noise {noise:.3g} Pa)) "
+            "in all rows but the last: there is no loading to replay", path=recording.path,
+            column=col)
+    k = int(above[0])
+    clamped = tuple(int(i) for i in np.flatnonzero(v[k:] < floor * (1.0 - 1e-6)) + k)
+    return Seating(col, floor, noise, k, clamped)
+
+
+def replay_start(recording: Recording, p_min: float = P0_DEFAULT) -> tuple[int, float, float]:
+    """``(row, void ratio, mean pressure)`` where a replay of ``recording`` starts.
+
+    The row is the first after the seating (:func:`seating`); the void ratio there is the
+    ``void_ratio`` column's, else ``e0 - (1 + e0) volumetric_strain``, else ``# e0:``; the
+    pressure is the start state's mean stress (compression positive, Pa).
+    """
+    seat = seating(recording, p_min)
+    rec = without_seating(recording, seat)
+    prog, _ = replay_program(rec, substeps_per_row=1, p_min=p_min)
+    p = -float(np.trace(prog.initial_local_stress())) / 3.0
+    return seat.rows, float(rec.e0), p
+
+
+def without_seating(recording: Recording, seat: Seating | None = None) -> Recording:
+    """``recording`` without its seating rows (:func:`seating`), ``# e0:`` moved to the first
+    row kept; the recording itself where there are none."""
+    seat = seating(recording) if seat is None else seat
+    k = seat.rows
+    if k == 0:
+        return recording
+    cols = {name: np.asarray(v)[k:].copy() for name, v in recording.columns.items()}
+    e0 = recording.e0
+    vol = _VOLUMETRIC.get(recording.test)
+    if "void_ratio" in recording.columns:
+        e_k = float(recording.columns["void_ratio"][k])
+    elif vol in recording.columns:
+        e_k = e0 - (1.0 + e0) * float(recording.columns[vol][k])
+    else:
+        e_k = e0
+    out = recording.copy(columns=cols, path=recording.path)
+    out.meta["e0"] = e_k
+    out.meta["seating_floor_Pa"] = float(seat.floor_Pa)
+    out.meta["seating_rows"] = float(k)
+    return out
+
+
 def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
                    p_min: float = P0_DEFAULT) -> tuple[Program, dict]:
     """The program that reproduces ``recording``'s loading (see :func:`replay`).
 
-    Returns the program and the strain offsets of the first row.
+    ``recording`` must start at or above its seating floor (:func:`without_seating`); driven
+    stress targets of later rows below the floor are raised to it. Returns the program and the
+    strain offsets of the first row.
     """
     rec = recording
+    seat = seating(rec, p_min)
+    if seat.rows:
+        raise ProgramError(f"the first {seat.rows} row(s) of {rec.path or 'the recording'} are "
+                           f"below the seating floor {seat.floor_Pa:g} Pa of {seat.column}; "
+                           "replay without_seating(recording)")
     if substeps_per_row is not None and not (
             isinstance(substeps_per_row, (int, np.integer)) and substeps_per_row >= 1):
         raise ProgramError(f"substeps_per_row = {substeps_per_row!r} is invalid; allowed: an "
@@ -919,7 +1056,8 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
             table[:, 0] = nominal("axial_strain")
         else:
             kinds[0] = "stress"
-            table[:, 0] = -(rec.column("axial_stress_Pa") if test == "oedometer"
+            table[:, 0] = -(np.maximum(rec.column("axial_stress_Pa"), seat.floor_Pa)
+                            if test == "oedometer"
                             else rec.column("mean_stress_Pa") + 2.0 / 3.0 * q)
         if test == "triaxial":
             kinds[1] = kinds[2] = "stress"
@@ -942,7 +1080,8 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
     elif test == "isotropic":
         if ctl.driven == "mean_stress":
             kinds[0] = kinds[1] = kinds[2] = "stress"
-            table[:, 0] = table[:, 1] = table[:, 2] = -rec.column("mean_stress_Pa")
+            table[:, 0] = table[:, 1] = table[:, 2] = -np.maximum(rec.column("mean_stress_Pa"),
+                                                                  seat.floor_Pa)
         else:
             v = rec.column("volumetric_strain")
             offsets["volumetric_strain"] = float(v[0])
@@ -1005,35 +1144,94 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
     triaxial recording drives its ``axial_strain`` with the radial stress held at
     ``cell_pressure_Pa``; a stress-controlled oedometer drives ``axial_stress_Pa`` with zero
     radial strain, holds included). Rows are one unit of time apart when there is no
-    ``time_s`` column. The start is the first row's stress (``# K0:`` or isotropic where the
-    lateral stress was not measured; at least 10 Pa isotropic) and ``# e0:``, unless a
-    ``state`` is given.
+    ``time_s`` column. The start is the first replayed row's stress (``# K0:`` or isotropic
+    where the lateral stress was not measured; at least 10 Pa isotropic) and void ratio,
+    unless a ``state`` is given.
+
+    Zero load. The model has no stiffness at zero stress, so a stress-driven test
+    (oedometer driven by ``axial_stress_Pa``, isotropic by ``mean_stress_Pa``) that starts at
+    zero load (seating) or is unloaded to zero is replayed above a *seating floor*
+    (:func:`seating`): ``max(10 Pa, 3 x the noise deviation of the driven column)``
+    (:func:`noise_level`: 0 for a noise-free recording, whose floor is then 10 Pa), or
+    ``max(10 Pa, F)`` with a ``# seating_floor_Pa: F`` header line.
+
+    * Seating: the leading rows below the floor are not replayed. The replay starts at the
+      first row at or above it, from that row's stress and void ratio (the ``void_ratio``
+      column, else ``e0 - (1 + e0) volumetric_strain``); the model rows of the seating repeat
+      that start state and are not fitted (``biomassfe.calibration`` and
+      ``biomassfe.diagnose`` drop them, :func:`without_seating`).
+    * Unloading below the floor: the driven stress follows the recording down to the floor
+      and is held there while the recorded stress goes on to zero. The model's stress there
+      is the floor, its strains stop changing: the rebound below the floor (a share of the
+      floor over the unloading range of the recorded rebound, at most) is not modelled. The
+      rows stay in the comparison, so that this shows as a misfit instead of being hidden.
+
+    The returned header says ``# seating_rows:``, ``# seating_floor_Pa:`` and
+    ``# floor_rows:`` (rows held at the floor) where a floor applied.
 
     ``substeps_per_row``: driver steps between two rows; None (default) takes as many as
     keep every step below 1e-3 nominal strain and 5 % relative stress change
     (:func:`auto_substeps`), i.e. one step per row for densely sampled recordings.
 
     Returns a recording with the same rows and columns, holding the model's values (the
-    controlled columns reproduce the recorded ones). Header keys are copied, with the model's
-    name and parameters added.
+    controlled columns reproduce the recorded ones, above the floor). Header keys are copied,
+    with the model's name and parameters added. A failed step raises
+    :class:`ConvergenceError` naming the file, the row (1-based, with its line in the file)
+    and the time it was driving towards.
     """
-    prog, offsets = replay_program(recording, substeps_per_row=substeps_per_row)
+    seat = seating(recording)
+    rec = without_seating(recording, seat)
+    k = seat.rows
+    prog, offsets = replay_program(rec, substeps_per_row=substeps_per_row)
     st = None
     if state is not None:
         st = state.copy()
     else:
         st = model.initial_state(1, prog.initial_local_stress(), prog.e0)
-    hist = simulate(model, prog, st)
-    t = recording.columns.get("time_s")
+    try:
+        hist = simulate(model, prog, st)
+    except ConvergenceError as exc:
+        raise _replay_failure(recording, rec, k, exc) from exc
+    t = rec.columns.get("time_s")
     if t is not None:
         hist.time = np.asarray(t, dtype=float).copy()
-    cols = history_columns(hist, list(recording.columns), offsets=offsets)
+    cols = history_columns(hist, list(rec.columns), offsets=offsets)
+    if k:
+        # the seating rows hold the start state
+        for name, v in cols.items():
+            if name == "time_s":
+                cols[name] = np.asarray(recording.columns[name], dtype=float).copy()
+            else:
+                cols[name] = np.concatenate([np.full(k, v[0]), v])
     meta = dict(recording.meta)
     meta.update(model_meta(model))
     meta["particle_density_kg_m3"] = recording.meta.get(
         "particle_density_kg_m3", meta.get("particle_density_kg_m3"))
     if meta["particle_density_kg_m3"] is None:
         del meta["particle_density_kg_m3"]
+    if seat.column is not None and (k or seat.clamped):
+        meta["seating_rows"] = float(k)
+        meta["seating_floor_Pa"] = float(seat.floor_Pa)
+        meta["floor_rows"] = float(len(seat.clamped))
     if recording.path:
         meta["replay_of"] = str(recording.path)
     return Recording(test=recording.test, meta=meta, columns=cols)
+
+
+def _replay_failure(recording: Recording, rec: Recording, k: int,
+                    exc: ConvergenceError) -> ConvergenceError:
+    """``exc`` restated with the file, the row and its time (``rec`` is ``recording`` less its
+    ``k`` seating rows)."""
+    if exc.t is None:
+        return exc
+    t = rec.columns.get("time_s")
+    times = np.asarray(t, dtype=float) if t is not None else np.arange(rec.n, dtype=float)
+    rel = times - times[0]
+    j = int(min(np.searchsorted(rel, exc.t - 1e-9 * max(abs(exc.t), 1.0)), rec.n - 1))
+    row = j + k
+    line = None if recording.lines is None else recording.lines["rows"][row]
+    where = str(recording.path) if recording.path else "<recording>"
+    if line is not None:
+        where += f":{line}"
+    return ConvergenceError(f"{where}: row {row + 1}, t = {times[j]:g} s: {exc}",
+                            t=exc.t, row=row)
