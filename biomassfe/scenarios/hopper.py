@@ -416,12 +416,15 @@ class HopperDischarge(Experiment):
         if t[-1] < 1.5 * w:
             return None
         ref = self.arching_reference()
-        # the same measure as the verdict of :meth:`summary`: the rate fitted over the last
-        # window (a decaying trickle must not pass for flow at the check and for an arch in
-        # the summary)
-        slow = flow_has_stopped(t, m, window=w, rate=ref / 10.0) or \
-            self._last_window(t, m, w).q < ref / 10.0
-        if slow and (r.stop_on_arching or r.stop_when_stopped):
+        # stopped: the mass rose by less than a tenth of the flowing reference over the last
+        # window; slow: that, or the rate fitted over the window (the verdict's measure in
+        # :meth:`summary`) is that low. A slow but not stopped flow is decaying: it is not
+        # called flowing, and it is not judged (arched or run down) until it has stopped, since
+        # material still trickling over the outlet (a silo running down to its heap) does not
+        # tell an arch from a clearing outlet
+        stopped = flow_has_stopped(t, m, window=w, rate=ref / 10.0)
+        slow = stopped or self._last_window(t, m, w).q < ref / 10.0
+        if stopped and (r.stop_on_arching or r.stop_when_stopped):
             covered = self.outlet_covered(solver)
             if covered and r.stop_on_arching:
                 return "arching"

@@ -278,3 +278,44 @@ def test_a_flat_silo_runs_down_to_a_residual_heap(tmp_path):
     # a heap of frictional material: steeper than 25 deg, not steeper than phi_c + 10 deg
     assert 25.0 < s["heap_angle_deg"] < 57.3
     assert abs(s["mass_balance_error"]) < 5e-3
+
+
+def test_a_decaying_trickle_over_the_outlet_is_judged_only_once_it_has_stopped(monkeypatch):
+    """The stop rule (sec. 3.3.1-3.3.2): a silo running down to its heap trickles over its
+    outlet while the rate decays. Slow by the fitted rate but not stopped, it is neither
+    arched nor flowing yet; once the mass has stopped rising, material over the outlet is an
+    arch, a clear outlet a run-down silo."""
+    from biomassfe.scenarios.hopper import HopperDischarge
+
+    sc = config.load(DEMOS / "flat_silo.toml",
+                     ["hopper.bin_width=0.3", "hopper.fill_mass=4.0", "hopper.cell_size=0.03",
+                      "run.arching_window=1.0", "run.stop_when_decided=true",
+                      "run.decide_after=1.0"])
+    exp = HopperDischarge(sc)
+    exp._m0 = 100.0  # kg: far from empty
+    ref = exp.arching_reference()
+    covered = {"value": True}
+    monkeypatch.setattr(HopperDischarge, "outlet_covered", lambda self, solver: covered["value"])
+
+    def record(rate):
+        s = exp.samples
+        s.t.clear(), s.m_out.clear(), s.m_inside.clear()
+        t = np.linspace(0.0, 3.0, 301)
+        m = np.concatenate([[0.0], np.cumsum(rate(t[1:]) * np.diff(t))])
+        s.t.extend(t), s.m_out.extend(m), s.m_inside.extend(100.0 - m)
+
+    # flowing at the reference, then decaying within the last window: the fitted rate over the
+    # last second is below ref / 10, but the mass still rose by more than ref / 10 in it
+    record(lambda t: ref * np.where(t < 2.0, 1.0, np.exp(-8.0 * (t - 2.0))))
+    last = exp._last_window(np.asarray(exp.samples.t), np.asarray(exp.samples.m_out), 1.0)
+    rise = exp.samples.m_out[-1] - np.interp(2.0, exp.samples.t, exp.samples.m_out)
+    assert last.q < ref / 10.0 < rise, (last.q, rise, ref)
+    assert exp.should_stop(None) is None
+    # stopped: the mass no longer rises
+    record(lambda t: ref * np.where(t < 1.5, 1.0, 0.0))
+    assert exp.should_stop(None) == "arching"
+    covered["value"] = False
+    assert exp.should_stop(None) == "stopped"
+    # still flowing at the reference after decide_after
+    record(lambda t: ref * np.ones_like(t))
+    assert exp.should_stop(None) == "flowing"
