@@ -261,7 +261,7 @@ def run(args: argparse.Namespace) -> int:
 
     def progress(entry):
         if entry["eval"] % 10 == 0:
-            say(f"  evaluation {entry['eval']}: RMSE {entry['rmse']:.4f}")
+            say(f"  evaluation {entry['eval']}: RMSE {_rmse_text(entry['rmse'])}")
 
     try:
         res = fitmod.fit_parameters(
@@ -278,8 +278,8 @@ def run(args: argparse.Namespace) -> int:
     keys = None
     if start_info:
         keys = set(start_info["keys"]) | set(free) | set(ties)
-    rmse_line = (f"RMSE (per column / column range) {res.rmse_start:.4f} -> {res.rmse:.4f} "
-                 f"on {len(recs)} recordings")
+    rmse_line = (f"RMSE (per column / column range) {_rmse_text(res.rmse_start)} -> "
+                 f"{_rmse_text(res.rmse)} on {len(recs)} recordings")
     comment = (f"Fitted by biomassfe calibrate ({', '.join(free)} free) from {base}.\n"
                f"{rmse_line}.")
     toml_text = parameters_toml(
@@ -292,9 +292,9 @@ def run(args: argparse.Namespace) -> int:
     summary["params"] = {f.name: getattr(res.params, f.name)
                          for f in dataclasses.fields(res.params)}
     summary["per_recording"] = [
-        {"recording": str(p), "rmse_start": a, "rmse": b}
-        for p, a, b in zip(args.recordings, res.rmse_per_recording_start,
-                           res.rmse_per_recording, strict=True)]
+        {"recording": str(p), "rmse_start": a, "rmse": b, "failed": f}
+        for p, a, b, f in zip(args.recordings, res.rmse_per_recording_start,
+                              res.rmse_per_recording, res.failures, strict=True)]
     summary["name"] = name
     (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2) + "\n")
 
@@ -307,8 +307,8 @@ def run(args: argparse.Namespace) -> int:
             stem = Path(args.recordings[i]).stem
             plot_fit(out / f"fit_{stem}.png", rec,
                      {"start": sims_start[i], "fitted": sims_fit[i]}, res.columns[i],
-                     title=f"{stem}: RMSE {res.rmse_per_recording_start[i]:.3f} -> "
-                           f"{res.rmse_per_recording[i]:.3f}")
+                     title=f"{stem}: RMSE {_rmse_text(res.rmse_per_recording_start[i], 3)}"
+                           f" -> {_rmse_text(res.rmse_per_recording[i], 3)}")
 
     print(f"{args.model}: fitted {', '.join(free)} on {len(recs)} recordings "
           f"({res.n_evaluations} evaluations, {res.seconds:.1f} s)")
@@ -317,12 +317,21 @@ def run(args: argparse.Namespace) -> int:
         sd_s = f" +- {sd:.3g}" if math.isfinite(sd) else " (not identifiable)"
         print(f"  {n:>8s}: {res.start_values[n]:.5g} -> {res.values[n]:.5g}{sd_s}")
     print(f"  {rmse_line}")
+    if res.kept_start:
+        print(f"  {res.message}")
     for p, a, b in zip(args.recordings, res.rmse_per_recording_start, res.rmse_per_recording,
                        strict=True):
-        say(f"    {Path(p).name}: {a:.4f} -> {b:.4f}")
+        say(f"    {Path(p).name}: {_rmse_text(a)} -> {_rmse_text(b)}")
+    for why in dict.fromkeys(w for w in res.failures_start + res.failures if w is not None):
+        print(f"  replay failed: {why}")
     print(f"  wrote {out / 'fitted.toml'}, {out / 'summary.json'}"
           + ("" if args.no_plots else f" and {len(recs)} PNG plots"))
     return 0
+
+
+def _rmse_text(v, digits: int = 4) -> str:
+    """An RMSE, or 'failed' where a replay failed (no number is made up for it)."""
+    return "failed" if v is None else f"{v:.{digits}f}"
 
 
 def _clean(v):

@@ -17,7 +17,10 @@ Parameters are fitted in transformed variables — ``ln`` for scale parameters s
 (which ranges over decades), the value divided by its start value otherwise — inside bounds
 (the model's ``Parameters`` field bounds, tightened to a physically sensible window around the
 start). A simulation that fails (invalid parameter combination, non-finite stress, an error in
-the lab) gives a large finite residual, so the optimiser backs off instead of crashing.
+the lab) gives the optimiser a large finite residual (:data:`PENALTY`), so it backs off instead of
+crashing. That residual is the optimiser's alone: no reported RMSE is built on a failed replay.
+Where one fails, the RMSE is None and the result says which recording failed and why (the
+lab's message names the file, row, time and cause).
 
 Two one-parameter steps of the thesis are built on the same machinery:
 :func:`fit_beta_oedometer` (Fig. 2.4: ``beta`` from the density evolution in oedometer tests)
@@ -50,7 +53,9 @@ __all__ = [
     "subsample",
 ]
 
-#: normalised residual given to every compared value of a failed simulation (10 column ranges)
+#: normalised residual the optimisers (this module's and :mod:`biomassfe.diagnose.fitting`'s)
+#: give every compared value of a failed simulation (10 column ranges), so that they back off;
+#: never reported: a misfit of a failed replay is None, with the reason beside it
 PENALTY = 10.0
 
 # response columns worth comparing, per (test, driven quantity); the driven column and the
@@ -154,31 +159,63 @@ def simulate(model, recordings: Sequence) -> list:
                 warnings.simplefilter("ignore")
                 sim = element.replay(model, rec)
             out.append(sim)
-        except Exception as exc:  # noqa: BLE001 - any model or lab failure becomes a penalty
+        except Exception as exc:  # noqa: BLE001 - any model or lab failure is reported as such
             out.append(exc)
     return out
 
 
-def rmse(model, recordings: Sequence, columns=None) -> tuple[float, list[float]]:
+def _label(rec, i: int) -> str:
+    return str(rec.path) if rec.path else f"recording {i + 1}"
+
+
+def failure_reason(sim, rec, columns: Sequence[str], i: int = 0) -> str | None:
+    """Why the replay ``sim`` of ``rec`` (the ``i``-th recording) gives no misfit, or None.
+
+    A failed replay (an exception: the lab's names the file, row, time and cause) or one with
+    non-finite values in a compared column. The text starts with the recording's name.
+    """
+    label = _label(rec, i)
+    if isinstance(sim, Exception):
+        text = str(sim) or type(sim).__name__
+    else:
+        bad = [c for c in columns if not np.all(np.isfinite(np.asarray(sim.columns[c],
+                                                                          dtype=float)))]
+        if not bad:
+            return None
+        text = f"the replay gave non-finite values of {', '.join(bad)}"
+    if text.startswith("<recording>"):  # the lab's name of a recording without a file
+        text = text[len("<recording>"):].lstrip(": ")
+    return text if text.startswith(label) else f"{label}: {text}"
+
+
+def rmse(model, recordings: Sequence, columns=None,
+         failures: list | None = None) -> tuple[float | None, list[float | None]]:
     """Overall and per-recording RMSE (module docstring) of ``model`` on ``recordings``.
 
     ``columns``: None (defaults per recording), a list used for all, or one list per recording.
-    A failed replay counts as :data:`PENALTY`.
+    A recording whose replay failed has no RMSE (None), and then neither has the whole set;
+    ``failures``, a list, receives per recording why its replay failed (None where it ran).
     """
     recordings = [_lab().without_seating(r) for r in recordings]
     cols = _columns_for(recordings, columns)
     sims = simulate(model, recordings)
-    per = []
-    for rec, sim, c in zip(recordings, sims, cols, strict=True):
-        per.append(_rec_rmse(sim, rec, c))
-    return float(np.mean(per)), per
+    per, why = [], []
+    for i, (rec, sim, c) in enumerate(zip(recordings, sims, cols, strict=True)):
+        why.append(failure_reason(sim, rec, c, i))
+        per.append(None if why[-1] is not None else float(np.mean(compare(sim, rec, c))))
+    if failures is not None:
+        failures[:] = why
+    return _mean_or_none(per), per
 
 
-def _rec_rmse(sim, rec, cols) -> float:
-    if isinstance(sim, Exception):
-        return PENALTY
-    v = compare(sim, rec, cols)
-    return float(np.mean(v)) if np.all(np.isfinite(v)) else PENALTY
+def _mean_or_none(per: Sequence[float | None]) -> float | None:
+    """The mean of ``per``, or None when one of them is None (a failed replay)."""
+    return None if any(v is None for v in per) else float(np.mean(per))
+
+
+def _failure_text(why: Sequence[str | None]) -> str | None:
+    bad = [w for w in why if w is not None]
+    return "; ".join(bad) if bad else None
 
 
 def _columns_for(recordings, columns) -> list[list[str]]:
@@ -273,20 +310,26 @@ class FitResult:
             ``sqrt(diag(s^2 (J^T J)^-1))`` with ``s^2 = SSR/(m - p)``, mapped from the
             transformed variables (inf where the Jacobian is rank deficient).
         correlation: correlation matrix of the free parameters (same source).
-        rmse, rmse_start: overall RMSE (module docstring) at the optimum and at the start.
-        rmse_per_recording, rmse_per_recording_start: per recording.
+        rmse, rmse_start: overall RMSE (module docstring) at the optimum and at the start;
+            None where a replay failed (see ``failures``).
+        rmse_per_recording, rmse_per_recording_start: per recording (None: its replay failed).
         rmse_per_column, rmse_per_column_start: per recording, the normalised RMSE of each
-            compared column (in the order of ``columns``).
+            compared column (in the order of ``columns``; None where the replay failed).
         residuals: per recording, the normalised residual vector (sim - rec)/range, columns
-            stacked in the order of ``columns``.
+            stacked in the order of ``columns`` (None where the replay failed).
+        failures, failures_start: per recording, why its replay with the returned (start)
+            parameters failed, naming the recording, row, time and cause; None where it ran.
         columns: compared columns per recording.
         jacobian: d residuals / d u at the optimum (transformed variables).
         n_evaluations: simulations of the whole recording set (Jacobian columns included).
-        history: one dict per evaluation: parameter values and the RMSE.
-        starts: for each start of a multi-start, its start values, final RMSE and cost.
+        history: one dict per evaluation: parameter values and the RMSE (None, with
+            ``failed``, where a replay failed).
+        starts: for each start of a multi-start, its start values, end values and cost (None,
+            with ``failed``, where a replay at the end failed).
         success, message: from the best least-squares run.
-        kept_start: the best run ended at a higher cost than the start's, so the start
-            parameters are returned (``success`` False, ``message`` says so, ``stderr`` inf).
+        kept_start: the best run ended at a higher cost than the start's, or where a replay
+            failed, so the start parameters are returned (``success`` False, ``message`` says
+            so, ``stderr`` inf).
         seconds: wall time.
     """
 
@@ -298,13 +341,13 @@ class FitResult:
     start_values: dict[str, float]
     stderr: dict[str, float]
     correlation: np.ndarray
-    rmse: float
-    rmse_start: float
-    rmse_per_recording: list[float]
-    rmse_per_recording_start: list[float]
-    rmse_per_column: list[list[float]]
-    rmse_per_column_start: list[list[float]]
-    residuals: list[np.ndarray]
+    rmse: float | None
+    rmse_start: float | None
+    rmse_per_recording: list[float | None]
+    rmse_per_recording_start: list[float | None]
+    rmse_per_column: list[list[float] | None]
+    rmse_per_column_start: list[list[float] | None]
+    residuals: list[np.ndarray | None]
     columns: list[list[str]]
     jacobian: np.ndarray
     n_evaluations: int
@@ -315,6 +358,8 @@ class FitResult:
     message: str
     seconds: float
     kept_start: bool = False
+    failures: list[str | None] = dataclasses.field(default_factory=list)
+    failures_start: list[str | None] = dataclasses.field(default_factory=list)
 
     def summary(self) -> dict:
         """A JSON-ready summary (no arrays)."""
@@ -336,6 +381,8 @@ class FitResult:
             "starts": self.starts,
             "success": self.success,
             "kept_start": self.kept_start,
+            "failed": self.failures,
+            "failed_start": self.failures_start,
             "message": self.message,
             "seconds": self.seconds,
         }
@@ -415,7 +462,8 @@ def fit_parameters(
         callback: called with each history entry (for progress printing).
 
     Returns:
-        :class:`FitResult`. Never raises for failed simulations: they get :data:`PENALTY`.
+        :class:`FitResult`. Never raises for failed simulations: the optimiser gets
+        :data:`PENALTY` for them, the result no RMSE of them (``failures`` says why).
     """
     t_start = time.perf_counter()
     free = list(free)
@@ -471,47 +519,39 @@ def fit_parameters(
         return model_cls(dataclasses.replace(start, **kw))
 
     def residual_blocks(values, recs):
-        """Per recording: normalised residual (sim - rec)/range stacked by column."""
+        """Per recording: normalised residual (sim - rec)/range stacked by column, None where
+        the replay failed; and per recording why it failed (None where it ran)."""
         try:
             model = build(values)
-        except Exception:  # noqa: BLE001 - invalid combination (ordering of e's, h_i <= 0)
-            return None
-        sims = simulate(model, recs)
-        blocks = []
-        for rec, sim, c, rg in zip(recs, sims, cols, ranges, strict=True):
-            n_res = rec.n * len(c)
-            if isinstance(sim, Exception):
-                blocks.append(np.full(n_res, PENALTY))
-                continue
-            parts = [(np.asarray(sim.columns[name], dtype=float)
-                      - np.asarray(rec.columns[name], dtype=float)) / rg[k]
-                     for k, name in enumerate(c)]
-            b = np.concatenate(parts)
-            b = np.where(np.isfinite(b), b, PENALTY)
-            blocks.append(np.clip(b, -1e3, 1e3))
-        return blocks
+        except Exception as exc:  # noqa: BLE001 - invalid combination (ordering of e's, h_i <= 0)
+            return [None] * len(recs), [f"invalid parameter combination: {exc}"] * len(recs)
+        return _blocks_on(model, recs, cols, ranges)
 
     def blocks_rmse(blocks, recs):
-        if blocks is None:
-            return [PENALTY] * len(recs), PENALTY
-        per = []
-        for b, rec, c in zip(blocks, recs, cols, strict=True):
-            m = b.reshape(len(c), rec.n)
-            per.append(float(np.mean(np.sqrt(np.mean(m * m, axis=1)))))
-        return per, float(np.mean(per))
+        per = [None if b is None else float(np.mean(np.sqrt(np.mean(
+            b.reshape(len(c), rec.n) ** 2, axis=1))))
+            for b, rec, c in zip(blocks, recs, cols, strict=True)]
+        return per, _mean_or_none(per)
+
+    failed_at: dict[bytes, str] = {}  # optimiser points whose replays failed, and why
 
     def fun(u):
         values = dict(zip(free, map(float, tr.to_v(u)), strict=True))
-        blocks = residual_blocks(values, fit_recs)
+        blocks, why = residual_blocks(values, fit_recs)
         counter["n"] += 1
-        per, total = blocks_rmse(blocks, fit_recs)
+        _, total = blocks_rmse(blocks, fit_recs)
         entry = {"eval": counter["n"], "values": values, "rmse": total}
+        failed = _failure_text(why)
+        if failed is not None:
+            entry["failed"] = failed
+            failed_at[np.asarray(u, dtype=float).tobytes()] = failed
         history.append(entry)
         if callback is not None:
             callback(entry)
-        if blocks is None:
-            return np.full(sum(nrows[i] * len(cols[i]) for i in range(R)), PENALTY)
-        return np.concatenate([b * s for b, s in zip(blocks, scales, strict=True)])
+        # the optimiser's view: a failed replay is PENALTY everywhere, residuals clipped
+        return np.concatenate([
+            (np.full(rec.n * len(c), PENALTY) if b is None else np.clip(b, -1e3, 1e3)) * sc
+            for b, rec, c, sc in zip(blocks, fit_recs, cols, scales, strict=True)])
 
     u0 = tr.to_u([start_values[n] for n in free])
     f_start = fun(u0)
@@ -525,6 +565,7 @@ def fit_parameters(
     if max_nfev is None:
         max_nfev = 30 * len(free)
     best = None
+    best_failed = None
     starts_info = []
     for su in starts_u:
         su = np.clip(su, tr.lo + 1e-12 * np.abs(tr.lo), tr.hi - 1e-12 * np.abs(tr.hi))
@@ -532,21 +573,45 @@ def fit_parameters(
                                      diff_step=diff_step, x_scale=1.0, ftol=ftol, xtol=xtol,
                                      gtol=1e-8, max_nfev=max_nfev)
         v = dict(zip(free, map(float, tr.to_v(res.x)), strict=True))
-        starts_info.append({"start": dict(zip(free, map(float, tr.to_v(su)), strict=True)),
-                            "fitted": v, "cost": float(res.cost), "nfev": int(res.nfev),
-                            "message": str(res.message)})
-        if best is None or res.cost < best.cost:
-            best = res
+        end_failed = failed_at.get(np.asarray(res.x, dtype=float).tobytes())
+        info = {"start": dict(zip(free, map(float, tr.to_v(su)), strict=True)),
+                "fitted": v, "cost": None if end_failed else float(res.cost),
+                "nfev": int(res.nfev), "message": str(res.message)}
+        if end_failed:
+            info["failed"] = end_failed
+        starts_info.append(info)
+        # an end where a replay failed is never preferred to one where all ran
+        if best is None or (best_failed is not None and end_failed is None) or (
+                (best_failed is None) == (end_failed is None) and res.cost < best.cost):
+            best, best_failed = res, end_failed
     assert best is not None
     values = dict(zip(free, map(float, tr.to_v(best.x)), strict=True))
     message = str(best.message)
     success = bool(best.success)
-    kept_start = bool(best.cost > cost_start)
-    if kept_start:
+    kept_start = bool(best.cost > cost_start or best_failed is not None)
+    if best_failed is not None:
+        message = (f"the optimiser ended where a replay failed ({best_failed}); the start "
+                   "parameters are returned")
+    elif kept_start:
         # never worse than the start: the optimiser's end is discarded
-        values = dict(start_values)
         message = (f"the optimiser ended worse than its start (cost {best.cost:.6g} > "
                    f"{cost_start:.6g}: {best.message}); the start parameters are returned")
+
+    eval_recs = recordings if final_full else fit_recs
+    blocks_start, why_start = residual_blocks(start_values, eval_recs)
+    if kept_start:
+        blocks_end, why_end = blocks_start, why_start
+    else:
+        blocks_end, why_end = residual_blocks(values, eval_recs)
+        failed = _failure_text(why_end)
+        if failed is not None:
+            # no RMSE of parameters that cannot replay the recordings: keep the start
+            kept_start = True
+            message = (f"the fitted parameters cannot replay every recording ({failed}); the "
+                       "start parameters are returned")
+            blocks_end, why_end = blocks_start, why_start
+    if kept_start:
+        values = dict(start_values)
         success = False
     fitted = build(values).params
 
@@ -568,68 +633,116 @@ def fit_parameters(
     except np.linalg.LinAlgError:
         sd = np.full(p, math.inf)
         corr = np.full((p, p), np.nan)
-    if kept_start:  # the Jacobian is of the optimiser's end, not of the start
+    if kept_start or _near(failed_at, best.x, diff_step):
+        # the Jacobian is of the optimiser's end, not of the start, or has a difference step
+        # across a failed replay
         sd = np.full(p, math.inf)
         corr = np.full((p, p), np.nan)
     stderr = dict(zip(free, map(float, sd), strict=True))
 
-    eval_recs = recordings if final_full else fit_recs
-    if final_full:
-        ranges_eval = ranges
-        blocks_end = _blocks_on(build(values), eval_recs, cols, ranges_eval)
-        blocks_start = _blocks_on(build(start_values), eval_recs, cols, ranges_eval)
-    else:
-        blocks_end = residual_blocks(values, eval_recs)
-        blocks_start = residual_blocks(start_values, eval_recs)
     per_end, tot_end = blocks_rmse(blocks_end, eval_recs)
     per_start, tot_start = blocks_rmse(blocks_start, eval_recs)
 
     def by_column(blocks):
-        if blocks is None:
-            return [[PENALTY] * len(c) for c in cols]
-        return [np.sqrt(np.mean(b.reshape(len(c), r.n) ** 2, axis=1)).tolist()
+        return [None if b is None else np.sqrt(np.mean(b.reshape(len(c), r.n) ** 2,
+                                                       axis=1)).tolist()
                 for b, r, c in zip(blocks, eval_recs, cols, strict=True)]
 
-    residuals = blocks_end if blocks_end is not None else [
-        np.full(r.n * len(c), PENALTY) for r, c in zip(eval_recs, cols, strict=True)]
     return FitResult(
         model=model_name, params=fitted, start_params=start, free=free, values=values,
         start_values=start_values, stderr=stderr, correlation=corr, rmse=tot_end,
         rmse_start=tot_start, rmse_per_recording=per_end, rmse_per_recording_start=per_start,
         rmse_per_column=by_column(blocks_end), rmse_per_column_start=by_column(blocks_start),
-        residuals=residuals, columns=cols, jacobian=J, n_evaluations=counter["n"],
+        residuals=list(blocks_end), columns=cols, jacobian=J, n_evaluations=counter["n"],
         history=history, starts=starts_info, bounds=bnd, success=success,
-        message=message, seconds=time.perf_counter() - t_start, kept_start=kept_start)
+        message=message, seconds=time.perf_counter() - t_start, kept_start=kept_start,
+        failures=list(why_end), failures_start=list(why_start))
 
 
-def _blocks_on(model, recs, cols, ranges):
+def _near(failed_at: Mapping[bytes, str], x: np.ndarray, diff_step: float) -> bool:
+    """Whether a failed point lies one finite-difference step from ``x`` along one axis."""
+    x = np.asarray(x, dtype=float)
+    reach = 4.0 * diff_step * np.maximum(1.0, np.abs(x))
+    for key in failed_at:
+        d = np.abs(np.frombuffer(key, dtype=float) - x)
+        if d.shape == x.shape and np.count_nonzero(d) == 1 and np.all(d <= reach):
+            return True
+    return False
+
+
+def _blocks_on(model, recs, cols, ranges) -> tuple[list, list]:
+    """Per recording the normalised residuals of ``model`` (None where the replay failed), and
+    why each failed (None where it ran)."""
     sims = simulate(model, recs)
-    blocks = []
-    for rec, sim, c, rg in zip(recs, sims, cols, ranges, strict=True):
-        if isinstance(sim, Exception):
-            blocks.append(np.full(rec.n * len(c), PENALTY))
+    blocks, why = [], []
+    for i, (rec, sim, c, rg) in enumerate(zip(recs, sims, cols, ranges, strict=True)):
+        why.append(failure_reason(sim, rec, c, i))
+        if why[-1] is not None:
+            blocks.append(None)
             continue
-        b = np.concatenate([(np.asarray(sim.columns[name], dtype=float)
-                             - np.asarray(rec.columns[name], dtype=float)) / rg[k]
-                            for k, name in enumerate(c)])
-        blocks.append(np.where(np.isfinite(b), b, PENALTY))
-    return blocks
+        blocks.append(np.concatenate([(np.asarray(sim.columns[name], dtype=float)
+                                       - np.asarray(rec.columns[name], dtype=float)) / rg[k]
+                                      for k, name in enumerate(c)]))
+    return blocks, why
 
 
 # -- step 4 of the thesis workflow: beta from oedometric density evolution -------------------
 @dataclasses.dataclass(frozen=True)
 class ScalarFit:
-    """A one-parameter fit: the value, its RMSE, and the scanned curve (value, RMSE)."""
+    """A one-parameter fit: the value, its RMSE, and the scanned curve (value, RMSE).
+
+    Values where a simulation failed are no candidates: their RMSE in ``scan`` is NaN. When
+    every one failed, ``value`` is the start's, ``rmse`` None and ``failed`` says why.
+    """
 
     name: str
     value: float
-    rmse: float
+    rmse: float | None
     scan: np.ndarray
     n_evaluations: int
+    failed: str | None = None
 
     def as_dict(self) -> dict:
         return {"name": self.name, "value": self.value, "rmse": self.rmse,
-                "n_evaluations": self.n_evaluations}
+                "n_evaluations": self.n_evaluations, "failed": self.failed}
+
+
+def scalar_search(score: Callable[[float], tuple[float | None, str | None]], name: str,
+                  start_value: float, bounds: tuple[float, float], n_scan: int, xatol: float,
+                  count: dict) -> ScalarFit:
+    """Coarse scan of ``bounds``, then bounded Brent refinement around the best scanned value.
+
+    ``score(v)`` is the misfit at ``v``, or ``(None, why)`` where a simulation failed; the
+    optimiser sees :data:`PENALTY` there, the result only values that were scored.
+    """
+    lo, hi = map(float, bounds)
+    if not lo < hi:
+        raise ValueError(f"bounds ({lo}, {hi}) must increase")
+    seen: dict[float, tuple[float | None, str | None]] = {}
+
+    def f(v):
+        seen[float(v)] = score(float(v))
+        val = seen[float(v)][0]
+        return PENALTY if val is None else val
+
+    grid = np.linspace(lo, hi, max(n_scan, 3))
+    for v in grid:
+        f(v)
+    vals = np.array([np.nan if seen[float(v)][0] is None else seen[float(v)][0] for v in grid])
+    scan = np.column_stack([grid, vals])
+    if np.all(np.isnan(vals)):
+        why = next(w for _, w in seen.values() if w is not None)
+        return ScalarFit(name=name, value=float(start_value), rmse=None, scan=scan,
+                         n_evaluations=count["n"],
+                         failed=f"no {name} in [{lo:g}, {hi:g}] simulates: {why}")
+    k = int(np.nanargmin(vals))
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    res = optimize.minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": xatol})
+    refined = seen.get(float(res.x), (None, None))[0]
+    value, best = ((float(res.x), refined) if refined is not None and refined <= vals[k]
+                   else (grid[k], vals[k]))
+    return ScalarFit(name=name, value=float(value), rmse=float(best), scan=scan,
+                     n_evaluations=count["n"])
 
 
 def fit_scalar(model_name: str, recordings: Sequence, start_params, name: str,
@@ -645,30 +758,24 @@ def fit_scalar(model_name: str, recordings: Sequence, start_params, name: str,
     cls = constitutive.model_class(model_name)
     recs = [subsample(_lab().without_seating(r), max_rows) for r in recordings]
     cols = _columns_for(recs, columns)
-    lo, hi = map(float, bounds)
-    if not lo < hi:
-        raise ValueError(f"bounds ({lo}, {hi}) must increase")
     count = {"n": 0}
 
-    def f(v):
+    def score(v):
         count["n"] += 1
         try:
             model = cls(dataclasses.replace(start, **{name: float(v)}))
-        except Exception:  # noqa: BLE001
-            return PENALTY
+        except Exception as exc:  # noqa: BLE001
+            return None, f"{name} = {v:g}: invalid parameter combination: {exc}"
         sims = simulate(model, recs)
-        per = [_rec_rmse(s, r, c) for s, r, c in zip(sims, recs, cols, strict=True)]
-        return float(np.mean(per))
+        why = [failure_reason(s, r, c, i)
+               for i, (s, r, c) in enumerate(zip(sims, recs, cols, strict=True))]
+        if any(w is not None for w in why):
+            return None, f"{name} = {v:g}: {_failure_text(why)}"
+        return float(np.mean([np.mean(compare(s, r, c))
+                              for s, r, c in zip(sims, recs, cols, strict=True)])), None
 
-    grid = np.linspace(lo, hi, max(n_scan, 3))
-    vals = np.array([f(v) for v in grid])
-    k = int(np.argmin(vals))
-    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-    res = optimize.minimize_scalar(f, bounds=(a, b), method="bounded",
-                                   options={"xatol": xatol})
-    value, best = (float(res.x), float(res.fun)) if res.fun <= vals[k] else (grid[k], vals[k])
-    return ScalarFit(name=name, value=float(value), rmse=float(best),
-                     scan=np.column_stack([grid, vals]), n_evaluations=count["n"])
+    return scalar_search(score, name, float(getattr(start, name)), bounds, n_scan, xatol,
+                         count)
 
 
 def fit_beta_oedometer(recordings: Sequence, start_params, model_name: str = "hypoplastic",

@@ -29,7 +29,7 @@ from scipy import optimize
 
 import constitutive
 
-from .fit import PENALTY, ScalarFit, _resolve_start
+from .fit import ScalarFit, _resolve_start, scalar_search
 from .lode import lode_angle
 
 __all__ = [
@@ -257,8 +257,8 @@ def fit_alpha_peak_strength(sigma_v: Sequence[float], tau_p: Sequence[float], e0
     ``pre_shear_strain``), which is how the thesis's samples became dense; ``alpha``
     minimises the RMSE of ``tau_p / sigma_v`` (a coarse scan over ``bounds`` as in the
     thesis's "suite of values", then a bounded Brent refinement). Values of ``alpha`` that
-    make the parameters invalid (``h_i <= 0``) or a simulation fail score
-    :data:`~biomassfe.calibration.fit.PENALTY`.
+    make the parameters invalid (``h_i <= 0``) or a simulation fail are no candidates (the
+    optimiser backs off them; ``ScalarFit.failed`` says why when every one fails).
     ``ScalarFit.rmse`` is in units of the stress ratio.
     """
     s = np.asarray(sigma_v, dtype=float).ravel()
@@ -273,7 +273,7 @@ def fit_alpha_peak_strength(sigma_v: Sequence[float], tau_p: Sequence[float], e0
     meas = t / s
     count = {"n": 0}
 
-    def f(a):
+    def score(a):
         count["n"] += 1
         try:
             model = cls(dataclasses.replace(start, alpha=float(a)))
@@ -281,16 +281,10 @@ def fit_alpha_peak_strength(sigma_v: Sequence[float], tau_p: Sequence[float], e0
                                               pre_shear_normal_stress=None if pi is None
                                               else float(pi), pre_shear_strain=pre_shear_strain)
                             for si, ei, pi in zip(s, e, pre, strict=True)])
-        except Exception:  # noqa: BLE001 - invalid alpha or failed simulation
-            return PENALTY
-        return float(np.sqrt(np.mean((sim - meas) ** 2)))
+        except Exception as exc:  # noqa: BLE001 - invalid alpha or failed simulation
+            return None, f"alpha = {a:g}: {str(exc) or type(exc).__name__}"
+        if not np.all(np.isfinite(sim)):
+            return None, f"alpha = {a:g}: a simulated peak stress ratio is not finite"
+        return float(np.sqrt(np.mean((sim - meas) ** 2))), None
 
-    lo, hi = map(float, bounds)
-    grid = np.linspace(lo, hi, max(n_scan, 3))
-    vals = np.array([f(a) for a in grid])
-    k = int(np.argmin(vals))
-    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-    res = optimize.minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": xatol})
-    value, best = (float(res.x), float(res.fun)) if res.fun <= vals[k] else (grid[k], vals[k])
-    return ScalarFit(name="alpha", value=float(value), rmse=float(best),
-                     scan=np.column_stack([grid, vals]), n_evaluations=count["n"])
+    return scalar_search(score, "alpha", float(start.alpha), bounds, n_scan, xatol, count)

@@ -10,6 +10,11 @@ calibration's public pieces (:func:`~biomassfe.calibration.fit.default_columns`,
 rms residual divided by its recorded range, averaged over columns, then over recordings), so its
 RMSE is the one ``biomassfe calibrate`` reports.
 
+Failed replays. The optimiser sees :data:`~biomassfe.calibration.fit.PENALTY` for a replay that
+failed (so it backs off); nothing else does. :attr:`Evaluator.failures` says why each replay of
+the last evaluation failed, a :class:`FitOutcome` whose best point has a failed replay says so in
+``failed`` (and has no RMSE), and a fit prefers any point whose replays all ran.
+
 Cost. One replay of an element test costs tens of milliseconds (the lab's Python driver, not the
 model), so the diagnosis is planned in *evaluations* (one replay of every recording):
 
@@ -53,6 +58,10 @@ NOT_FITTED = {"particle_density", "p_floor", "integrator", "rtol", "max_substeps
 
 # the columns a recording's loading program reads, per (test, driven or 'recorded' quantity)
 _PATH_COLUMNS = QUANTITY_COLUMNS
+
+
+class ReplayFailure(RuntimeError):
+    """A model the diagnosis must build on cannot replay a recording: no verdict is built."""
 
 
 # -- parameters ------------------------------------------------------------------------------
@@ -266,10 +275,10 @@ class Evaluator:
     """Replays recordings with a model and returns normalised residual blocks.
 
     ``full``: the recordings; ``fit``: their fitting rows (:func:`fit_rows`). Residuals are
-    ``(sim - rec) / range`` with the range of the full recorded column; a failed replay gives
-    :data:`PENALTY` everywhere, for the optimiser only: :attr:`failures` says which replays of
-    the last call failed, and no misfit built on them is reported. ``n_evaluations`` counts
-    replays of the whole set.
+    ``(sim - rec) / range`` with the range of the full recorded column; a failed replay (or one
+    with non-finite values) gives :data:`PENALTY` everywhere, for the optimiser only:
+    :attr:`failures` says which replays of the last call failed and why, and no misfit built on
+    them is reported. ``n_evaluations`` counts replays of the whole set.
     """
 
     def __init__(self, recordings: Sequence, replayer=None, columns=None,
@@ -325,8 +334,8 @@ class Evaluator:
     def blocks_of(self, sims: Sequence, which: str = "fit") -> list[np.ndarray]:
         """Per recording a ``(columns, rows)`` array of normalised residuals."""
         out = []
-        for rec, sim, cols, rg in zip(self.recordings(which), sims, self.columns, self.ranges,
-                                      strict=True):
+        for i, (rec, sim, cols, rg) in enumerate(zip(self.recordings(which), sims, self.columns,
+                                                     self.ranges, strict=True)):
             if isinstance(sim, Exception):
                 out.append(np.full((len(cols), rec.n), PENALTY))
                 continue
@@ -334,9 +343,19 @@ class Evaluator:
             for k, c in enumerate(cols):
                 b[k] = (np.asarray(sim.columns[c], dtype=float)
                         - np.asarray(rec.columns[c], dtype=float)) / rg[k]
-            b = np.where(np.isfinite(b), b, PENALTY)
+            bad = [c for c, row in zip(cols, b, strict=True) if not np.all(np.isfinite(row))]
+            if bad:
+                self.failures[i] = (f"{rec.path or rec.test}: the replay gave non-finite values "
+                                    f"of {', '.join(bad)}")
+                out.append(np.full((len(cols), rec.n), PENALTY))
+                continue
             out.append(np.clip(b, -1e3, 1e3))
         return out
+
+    def failure(self) -> str | None:
+        """Why replays of the last evaluation failed (one text for all of them), or None."""
+        bad = [f for f in self.failures if f is not None]
+        return "; ".join(dict.fromkeys(bad)) if bad else None
 
     def blocks(self, model, which: str = "fit") -> list[np.ndarray]:
         if model is None:
@@ -367,7 +386,8 @@ def unscale_vector(ev: Evaluator, vec: np.ndarray) -> list[np.ndarray]:
 def jacobian(factory, ev: Evaluator, params: Sequence[Param], values: Mapping[str, float],
              fixed: Mapping[str, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Finite-difference Jacobian ``d scaled_vector / d u`` at ``values`` (1 + p evaluations);
-    returns ``(J, f0)``."""
+    returns ``(J, f0)``. A column whose step fails to replay is zero (no difference is taken
+    across a failed replay); a failed replay at ``values`` raises :class:`ReplayFailure`."""
     fixed = dict(fixed or {})
     u = np.array([p.to_u(values[p.name]) for p in params])
 
@@ -381,12 +401,15 @@ def jacobian(factory, ev: Evaluator, params: Sequence[Param], values: Mapping[st
         return scaled_vector(ev, ev.blocks(model, "fit"))
 
     f0 = vec(u)
+    if ev.failure() is not None:
+        raise ReplayFailure(f"the model cannot replay the fitting rows: {ev.failure()}")
     J = np.empty((f0.size, len(params)))
     for j in range(len(params)):
         h = FD_STEP if u[j] + FD_STEP <= 1.0 else -FD_STEP
         uj = u.copy()
         uj[j] += h
-        J[:, j] = (vec(uj) - f0) / h
+        fj = vec(uj)
+        J[:, j] = 0.0 if ev.failure() is not None else (fj - f0) / h
     return J, f0
 
 
@@ -426,7 +449,11 @@ def _limited(f, count, local):
 
 @dataclass
 class FitOutcome:
-    """A fit: values of the free parameters, the fit-row residual blocks and the cost."""
+    """A fit: values of the free parameters, the fit-row residual blocks and the cost.
+
+    ``failed``: why a replay at ``values`` failed, when no evaluated point replayed every
+    recording; then ``rmse`` is NaN and ``blocks`` (the optimiser's) and ``cost`` are no misfit.
+    """
 
     values: dict[str, float]
     params: list[Param]
@@ -438,11 +465,12 @@ class FitOutcome:
     u: np.ndarray | None = None
     starts: list[dict] = field(default_factory=list)
     seconds: float = 0.0
+    failed: str | None = None
 
     def stderr(self, n_eff_ratio: float = 1.0) -> dict[str, float]:
         """Standard errors from the last Jacobian (Gauss-Newton covariance), inflated by
         ``1/n_eff_ratio`` for autocorrelated residuals (``n_eff / n``)."""
-        if self.jacobian is None or self.u is None:
+        if self.jacobian is None or self.u is None or self.failed is not None:
             return {p.name: math.nan for p in self.params}
         J = self.jacobian
         r = np.concatenate([b.ravel() for b in self.blocks])
@@ -486,7 +514,8 @@ def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params:
             order); ``blocks`` of the outcome stay unprojected.
 
     The residual vector is scaled per recording by ``1/sqrt(rows x columns x recordings)``, so
-    the cost is half the mean of squared per-column RMSEs (the calibration's weighting).
+    the cost is half the mean of squared per-column RMSEs (the calibration's weighting). The
+    outcome is the cheapest point whose replays all ran (``failed`` says why, when none did).
     """
     t0 = time.perf_counter()
     params = list(params)
@@ -501,7 +530,7 @@ def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params:
     Ru = max(len(used), 1)
     scales = [1.0 / math.sqrt(max(rows[i], 1) * ncols[i] * Ru) for i in range(R)]
     count = {"n": 0}
-    best = {"cost": math.inf, "u": None, "blocks": None}
+    best = {"cost": math.inf, "u": None, "blocks": None, "failed": "no point evaluated"}
     cache: dict[bytes, np.ndarray] = {}
 
     def values_of(u) -> dict:
@@ -521,12 +550,14 @@ def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params:
         except Exception:  # noqa: BLE001 - an invalid combination (e.g. e_d0 >= e_c0)
             model = None
         blocks = ev.blocks(model, "fit")
+        failed = ev.failure()
         vec = np.concatenate([(blocks[i][:, masks[i]] * scales[i]).ravel() for i in used])
         if project is not None:
             vec = project(vec)
         cost = 0.5 * float(vec @ vec)
-        if cost < best["cost"]:
-            best.update(cost=cost, u=np.array(u, dtype=float), blocks=blocks)
+        # a point whose replays all ran beats any with a failed one
+        if (failed is None, -cost) > (best["failed"] is None, -best["cost"]):
+            best.update(cost=cost, u=np.array(u, dtype=float), blocks=blocks, failed=failed)
         cache[key] = vec
         if len(cache) > 64:
             cache.pop(next(iter(cache)))
@@ -600,7 +631,9 @@ def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params:
     u_best = best["u"] if best["u"] is not None else u0
     J = jstate["J"] if jstate["u"] is not None and np.allclose(jstate["u"], u_best) else None
     blocks = best["blocks"]
+    failed = best["failed"]
     return FitOutcome(values={p_.name: p_.to_v(x) for p_, x in zip(params, u_best, strict=True)},
-                      params=params, cost=best["cost"], rmse=rmse_of(blocks, masks),
+                      params=params, cost=best["cost"],
+                      rmse=math.nan if failed else rmse_of(blocks, masks),
                       blocks=blocks, n_evaluations=count["n"], jacobian=J, u=u_best,
-                      starts=info, seconds=time.perf_counter() - t0)
+                      starts=info, seconds=time.perf_counter() - t0, failed=failed)

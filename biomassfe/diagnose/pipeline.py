@@ -36,6 +36,10 @@ Decision rule (each threshold a field of :class:`Settings`):
    leave-one-recording-out. A structured
    mismatch that no candidate explains -> ``unexplained``.
 
+A candidate whose replays failed (at its screened or refitted point, or in a held-out fit) is
+reported ``failed`` with the reason (file, row, time and cause) and no misfit, and is never
+accepted; the optimisers' penalty for a failed replay appears in no output.
+
 Every random choice is seeded from ``Settings.seed``.
 """
 
@@ -55,11 +59,11 @@ from biomassfe.recordings import Recording, read_recording
 from . import candidates as cand
 from . import stats
 from .fitting import (
-    PENALTY,
     Evaluator,
     FitOutcome,
     ModelFactory,
     Param,
+    ReplayFailure,
     base_params,
     base_start,
     fit,
@@ -130,6 +134,7 @@ class Candidate:
     rmse_gain: float = math.nan
     accepted: bool = False
     failed: str | None = None
+    stderr_failed: str | None = None
     full_blocks: list[np.ndarray] | None = None
     evaluations: int = 0
     seconds_per_evaluation: float = 0.0
@@ -151,7 +156,8 @@ class Candidate:
                 "screen_delta_bic": _num(self.screen_delta_bic),
                 "heldout": self.heldout, "accepted": self.accepted,
                 "local_gain": _num(self.local_gain), "rmse_gain": _num(self.rmse_gain),
-                "failed": self.failed, "description": self.description}
+                "failed": self.failed, "stderr_failed": self.stderr_failed,
+                "description": self.description}
 
 
 def _num(v) -> float | None:
@@ -254,10 +260,6 @@ def _ssr_weighted(blocks, masks=None) -> float:
     return float(np.mean(vals)) if vals else math.nan
 
 
-class ReplayFailure(RuntimeError):
-    """The base model cannot replay a recording: no verdict can be built on it."""
-
-
 def load_recordings(paths: Sequence) -> list[Recording]:
     """The recordings, without their seating rows (:func:`biomassfe.lab.element.replay`)."""
     from biomassfe.lab.element import without_seating
@@ -273,11 +275,6 @@ def _require_replays(ev: Evaluator, names, what: str) -> None:
         lines = "; ".join(f"{n}: {f}" for n, f in bad)
         raise ReplayFailure(f"{what} cannot replay {len(bad)} recording(s), so no verdict is "
                             f"built: {lines}")
-
-
-def _failed_blocks(blocks) -> bool:
-    """Whether residual blocks hold a failed replay (every value the optimiser's penalty)."""
-    return blocks is None or any(b.size and bool(np.all(b == PENALTY)) for b in blocks)
 
 
 # -- the diagnosis ---------------------------------------------------------------------------
@@ -391,7 +388,7 @@ def diagnose(recordings: Sequence, model: str = "hypoplastic",
 def _build(factory, values):
     try:
         return factory(values)
-    except Exception:  # noqa: BLE001 - an invalid combination scores PENALTY
+    except Exception:  # noqa: BLE001 - an invalid combination: reported as a failed replay
         return None
 
 
@@ -433,8 +430,8 @@ def _screen(names_m, model, start, base_values, bps, fac0, ev: Evaluator,
         du = np.clip(u_b - pinv @ vec, 0.0, 1.0) - u_b
         c.screen_values = res.values
         c.screen_base = {p.name: p.to_v(u_b[j] + du[j]) for j, p in enumerate(bps)}
-        if _failed_blocks(res.blocks):
-            c.failed = "its replays failed at every screened point"
+        if res.failed is not None:
+            c.failed = f"its replays failed at every screened point: {res.failed}"
             c.screen_rmse, c.screen_delta_bic = math.nan, math.inf
         else:
             c.failed = None
@@ -494,18 +491,20 @@ def _refit_fits(c, fac, names_p, base_values, start_vals, bps, base_full, ev, cf
     c.seconds_per_evaluation = res.seconds / max(res.n_evaluations, 1)
     c.base_values = {p.name: res.values[p.name] for p in bps}
     c.values = {p: res.values[p] for p in names_p}
-    full = ev.blocks(_build(fac, res.values), "full")
-    failed = [f for f in ev.failures if f is not None]
     c.refitted = True
     c._factory = fac  # noqa: SLF001
-    if failed:
+    failed = res.failed
+    if failed is None:
+        full = ev.blocks(_build(fac, res.values), "full")
+        failed = ev.failure()
+    if failed is not None:
         # no misfit is built on failed replays: the candidate is reported as failed
-        c.failed = f"replay failed at the refitted parameters: {failed[0]}"
+        c.failed = f"replay failed at the refitted parameters: {failed}"
         c.delta_bic, c.rmse, c.full_blocks = math.inf, math.nan, None
         return
     # the refitted base with the mechanism off: a better-converged base is no mechanism
     off_full = ev.blocks(_build(fac, {**c.base_values, **c.switch_off}), "full")
-    if any(f is not None for f in ev.failures):
+    if ev.failure() is not None:
         off_full = base_full
     ref = _rows_of(base_full)
     if _ssr_weighted(off_full) < _ssr_weighted(base_full):
@@ -527,7 +526,7 @@ def _refit_and_decide(cands, model, start, base_values, bps, base_full, base_fit
     order = [c for c in cands if c.screen_delta_bic < 0]
     # a mechanism a signature points to is refitted even if the linearised screen missed it
     # (its effect may need a large, nonlinear change of the base parameters)
-    extra = [c for c in cands if c.name in hinted and c not in order]
+    extra = [c for c in cands if c.name in hinted and c not in order and c.failed is None]
     if not order and not extra:
         return None
     top = order[0].screen_delta_bic if order else 0.0
@@ -571,7 +570,8 @@ def _refit_and_decide(cands, model, start, base_values, bps, base_full, base_fit
 
     def decide(group):
         for c in sorted(group, key=lambda c: c.delta_bic):
-            if not c.delta_bic <= cfg.delta_bic_max or c.heldout is not None:
+            if (c.failed is not None or not c.delta_bic <= cfg.delta_bic_max
+                    or c.heldout is not None):
                 continue
             c.rmse_gain = _rmse_gain(c, base_full, sigmas)
             if c.rmse_gain < cfg.rmse_gain_min:
@@ -587,12 +587,19 @@ def _refit_and_decide(cands, model, start, base_values, bps, base_full, base_fit
             c.heldout = _heldout(c, base_full, base_fit, ev, hcfg,
                                  loro_ok=lambda c=c, h=hcfg: left(c) > 2 * (6 + h.heldout_budget)
                                  + 9)
+            if c.heldout.get("failed") is not None:
+                # a held-out check built on a failed replay is no evidence either way
+                c.failed = f"held-out check ({c.heldout['kind']}): {c.heldout['failed']}"
+                say(f"held-out check of {c.name} failed: {c.heldout['failed']}")
+                continue
             say(f"held-out check of {c.name}: removes {100 * c.heldout['gain']:+.0f} % of the "
                 f"held-out misfit beyond noise ({c.heldout['kind']})")
             if c.heldout["gain"] >= cfg.heldout_gain_min:
                 c.accepted = True
                 t_se = time.perf_counter()
-                c.stderr = _stderr(c, bps, ev)
+                c.stderr, c.stderr_failed = _stderr(c, bps, ev)
+                if c.stderr_failed is not None:
+                    say(f"no standard errors of {c.name}: {c.stderr_failed}")
                 timing["stderr_s"] = time.perf_counter() - t_se
                 return c
         return None
@@ -651,6 +658,9 @@ def _heldout(c: Candidate, base_full, base_fit: FitOutcome, ev: Evaluator, cfg,
     candidate's gain is spread over >= 2 recordings, leave-one-recording-out on the two that
     carry most of it. The reference on held-out rows is the better of the calibrated base
     model and the joint fit with the mechanism switched off.
+
+    A fold whose fit replays no point of every recording makes the check ``failed`` (the
+    reason; ``gain`` None): it is no number.
     """
     R = len(ev.fit)
     halves = []
@@ -661,7 +671,7 @@ def _heldout(c: Candidate, base_full, base_fit: FitOutcome, ev: Evaluator, cfg,
                ([~m for m in halves], halves, "second halves")]
     result = _score_folds(c, folds_t, base_fit, ev, cfg, seed=301)
     result["kind"] = "time halves"
-    if result["gain"] >= cfg.heldout_gain_min:
+    if result.get("failed") is not None or result["gain"] >= cfg.heldout_gain_min:
         return result
     g = []
     for b0, b1 in zip(base_full, c.full_blocks, strict=True):
@@ -678,6 +688,8 @@ def _heldout(c: Candidate, base_full, base_fit: FitOutcome, ev: Evaluator, cfg,
     loro = _score_folds(c, folds_r, base_fit, ev, cfg, seed=311)
     loro["kind"] = "leave-one-recording-out"
     loro["time_halves"] = result
+    if loro.get("failed") is not None:
+        return loro
     return loro if loro["gain"] > result["gain"] else {**result, "leave_one_out": loro}
 
 
@@ -686,6 +698,8 @@ def _score_folds(c: Candidate, folds, base_fit: FitOutcome, ev: Evaluator, cfg, 
     fac = c._factory  # noqa: SLF001
     grid = cand.screening_grid(c.params, strength=(0.2, 0.5, 0.8), defaults=c.defaults)
     off_fit = ev.blocks(_build(fac, {**c.base_values, **c.switch_off}), "fit")
+    refs = [b for b, bad in ((base_fit.blocks, base_fit.failed), (off_fit, ev.failure()))
+            if bad is None]  # references whose replays all ran
     ho_aug, ho_ref, ho_noise, parts = 0.0, 0.0, 0.0, []
     for k, (train, test, label) in enumerate(folds):
         # the joint fit's values are one more start (a start, not a constraint: a training
@@ -695,9 +709,14 @@ def _score_folds(c: Candidate, folds, base_fit: FitOutcome, ev: Evaluator, cfg, 
         res = fit(fac, ev, c.params, grid[0], fixed=c.base_values, masks=train,
                   multistart=len(grid) + 1, extra_starts=grid[1:] + [dict(c.values)], keep=1,
                   budget=len(grid) + 1 + cfg.heldout_budget, seed=cfg.seed + seed + k)
-        a = _ssr_weighted(res.blocks, test)
-        r = min(_ssr_weighted(base_fit.blocks, test), _ssr_weighted(off_fit, test))
         c.evaluations += res.n_evaluations
+        if res.failed is not None or not refs:
+            why = res.failed if res.failed is not None else "no reference model replays"
+            parts.append({"held_out": label, "failed": why})
+            return {"gain": None, "folds": parts, "ssr_reduction": None,
+                    "failed": f"fit without the {label}: {why}"}
+        a = _ssr_weighted(res.blocks, test)
+        r = min(_ssr_weighted(b, test) for b in refs)
         if not (math.isfinite(a) and math.isfinite(r)):
             continue
         nz = _noise_weighted(ev.noise, res.blocks, test) if ev.noise is not None else 0.0
@@ -715,9 +734,10 @@ def _score_folds(c: Candidate, folds, base_fit: FitOutcome, ev: Evaluator, cfg, 
             "ssr_reduction": float(1.0 - ho_aug / ho_ref) if ho_ref > 0 else 0.0}
 
 
-def _stderr(c: Candidate, bps, ev: Evaluator) -> dict[str, float]:
+def _stderr(c: Candidate, bps, ev: Evaluator) -> tuple[dict[str, float], str | None]:
     """Standard errors of the mechanism's parameters from a finite-difference Jacobian of the
-    joint fit (fit rows), inflated for the autocorrelation of the residuals (n / n_eff)."""
+    joint fit (fit rows), inflated for the autocorrelation of the residuals (n / n_eff); and
+    why they are NaN, when a replay of the Jacobian failed (else None)."""
     from .fitting import FD_STEP
 
     fac = c._factory  # noqa: SLF001
@@ -725,9 +745,14 @@ def _stderr(c: Candidate, bps, ev: Evaluator) -> dict[str, float]:
     vals = {**c.base_values, **c.values}
     u = np.array([p.to_u(vals[p.name]) for p in params])
 
+    failed = {}
+
     def blocks(uu):
         v = {p.name: p.to_v(x) for p, x in zip(params, uu, strict=True)}
-        return ev.blocks(_build(fac, v), "fit")
+        out = ev.blocks(_build(fac, v), "fit")
+        if ev.failure() is not None:
+            failed.setdefault("why", ev.failure())
+        return out
 
     def vec(uu):
         return np.concatenate([b.ravel() for b in blocks(uu)])
@@ -740,6 +765,8 @@ def _stderr(c: Candidate, bps, ev: Evaluator) -> dict[str, float]:
         uj = u.copy()
         uj[j] += h
         J[:, j] = (vec(uj) - f0) / h
+    if failed:
+        return {q.name: math.nan for q in c.params}, f"replay failed: {failed['why']}"
     m, p = J.shape
     n_eff = sum(stats.n_effective(row) for b in blocks0 for row in b)
     s2 = float(f0 @ f0) / max(m - p, 1)
@@ -747,12 +774,12 @@ def _stderr(c: Candidate, bps, ev: Evaluator) -> dict[str, float]:
         JTJ = J.T @ J
         cov = s2 * np.linalg.pinv(JTJ) * (m / max(n_eff, 1.0))
     except np.linalg.LinAlgError:
-        return {q.name: math.inf for q in c.params}
+        return {q.name: math.inf for q in c.params}, None
     out = {}
     for k, q in enumerate(params):
         if q.owner == "mechanism":
             out[q.name] = float(math.sqrt(max(cov[k, k], 0.0)) * abs(q.dv_du(u[k])))
-    return out
+    return out, None
 
 
 # -- words -----------------------------------------------------------------------------------
@@ -805,13 +832,17 @@ def verdict_text(diag: Diagnosis) -> str:
                 "Verdict: none.")
     where = f"Mismatch lives in {where_text(diag)}"
     if diag.verdict == "unexplained":
-        best = next((c for c in sorted(diag.candidates, key=lambda c: (
+        scored = [c for c in diag.candidates
+                  if math.isfinite(c.delta_bic if c.refitted else c.screen_delta_bic)]
+        best = next((c for c in sorted(scored, key=lambda c: (
             c.delta_bic if c.refitted else c.screen_delta_bic))), None)
         why = ""
         if best is not None:
             d = best.delta_bic if best.refitted else best.screen_delta_bic
             why = f"; the best candidate, {best.name}, reaches delta BIC = {d:.0f}"
-            if best.heldout is not None:
+            if best.heldout is not None and best.heldout.get("failed") is not None:
+                why += " but its held-out check failed to replay"
+            elif best.heldout is not None:
                 why += (f" but removes only {100 * best.heldout['gain']:.0f} % of the misfit "
                         "beyond noise on held-out data")
             elif math.isfinite(best.local_gain):

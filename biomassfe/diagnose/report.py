@@ -204,13 +204,20 @@ def _markdown(diag, files) -> str:
         for c in diag.candidates:
             d = c.as_dict()
             pars = ", ".join(f"{k} = {v:.4g}" + (f" +- {c.stderr[k]:.2g}" if k in c.stderr
-                                                 else "") for k, v in d["parameters"].items())
-            ho = "" if c.heldout is None else f"{100 * c.heldout['gain']:.0f} %"
+                                                 and math.isfinite(c.stderr[k]) else "")
+                             for k, v in d["parameters"].items())
+            ho = ("" if c.heldout is None or c.heldout.get("gain") is None
+                  else f"{100 * c.heldout['gain']:.0f} %")
             dbic = "" if d["delta_bic"] is None else f"{d['delta_bic']:.1f}"
             rm = "" if d["rmse"] is None else f"{d['rmse']:.4f}"
             name = c.name + (f" ({c.form_label})" if c.form_label else "")
             L.append(f"| {name} | {d['stage']} | {dbic} | {rm} | {pars} | {ho} | "
                      f"{'yes' if c.accepted else ''} |")
+        failed = [c for c in diag.candidates if c.failed is not None]
+        if failed:
+            L += ["", "Failed candidates (no misfit is reported for them):", ""]
+            L += [f"- {c.name}" + (f" ({c.form_label})" if c.form_label else "")
+                  + f": {c.failed}" for c in failed]
     else:
         L.append("Not screened: the calibrated base model leaves no structure to explain.")
     L += ["", "## Figures", ""]

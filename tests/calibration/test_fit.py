@@ -103,7 +103,7 @@ def test_default_bounds_are_tightened_and_admit_the_start():
         default_bounds("hypoplastic", TRUE.params, ["integrator"])
 
 
-def test_failed_simulations_become_penalties(synthetic, monkeypatch):
+def test_failed_simulations_are_backed_off_and_not_reported(synthetic, monkeypatch):
     clean, _ = synthetic
     recs = [subsample(r, 10) for r in clean[1:3]]
     # an invalid combination (e_c0 above e_i0 = 1.212) is scored, not raised: seed 5 puts one
@@ -112,9 +112,12 @@ def test_failed_simulations_become_penalties(synthetic, monkeypatch):
                          bounds={"e_c0": (1.0, 1.5)}, max_rows=None, max_nfev=6, multistart=3,
                          spread=1.0, seed=5)
     assert any(s["start"]["e_c0"] > 1.212 for s in res.starts)
-    assert any(h["rmse"] == PENALTY for h in res.history)
+    failed = [h for h in res.history if "failed" in h]
+    assert failed and all(h["rmse"] is None for h in failed)
+    assert "invalid parameter combination" in failed[0]["failed"]
+    assert PENALTY not in [h["rmse"] for h in res.history]
     assert math.isfinite(res.rmse) and res.values["e_c0"] == pytest.approx(1.054, abs=0.01)
-    # a lab failure in one recording costs that recording PENALTY and nothing more
+    # a lab failure in one recording: that recording (and the set) has no RMSE, and says why
     from biomassfe.lab import element
 
     real = element.replay
@@ -125,9 +128,10 @@ def test_failed_simulations_become_penalties(synthetic, monkeypatch):
         return real(model, rec, **kw)
 
     monkeypatch.setattr(element, "replay", flaky)
-    total, per = rmse(TRUE, recs)
-    assert per[1] == PENALTY and per[0] < 0.05
-    assert total == pytest.approx(0.5 * (per[0] + PENALTY))
+    why: list = []
+    total, per = rmse(TRUE, recs, failures=why)
+    assert per[1] is None and per[0] < 0.05 and total is None
+    assert why[0] is None and why[1] == "recording 2: simulated failure"
 
 
 def test_multistart_is_seeded(synthetic):
