@@ -25,9 +25,10 @@ Conventions
   ``shear_stress_Pa`` has the sign of ``shear_strain`` on loading.
 * ``# e0:`` is the void ratio at the first row.
 
-Header keys: ``biomassfe-recording`` (must be 1), ``test``, ``e0``, ``sign``, ``control`` are
-required; a triaxial test needs ``cell_pressure_Pa``; a simple-shear test needs
-``normal_stress_Pa`` unless it has a ``normal_stress_Pa`` column. ``particle_density_kg_m3``,
+Header keys: ``biomassfe-recording`` (must be 1), ``test``, ``e0``, ``sign``, ``control`` (or
+one ``control[k]`` per stage, see "Staged control") are required; a triaxial test needs
+``cell_pressure_Pa``; a simple-shear test needs ``normal_stress_Pa`` unless it has a
+``normal_stress_Pa`` column. ``particle_density_kg_m3``,
 ``units`` (must say ``SI`` if present), ``material`` and any other ``# key: value`` line are kept in
 :attr:`Recording.meta` (numbers as float). ``#`` lines without ``key:`` are free comments.
 
@@ -63,6 +64,34 @@ simple_shear     shear_strain | shear_stress        [normal_stress constant] | n
 Examples: ``axial_stress; radial_strain zero``, ``axial_strain; radial_stress constant (drained
 compression)``, ``shear_strain; normal_stress constant; lateral_strain zero``,
 ``mean_stress; isotropic``.
+
+Staged control
+--------------
+Laboratory programs switch control between stages (strain-rate loading, then a load hold;
+consolidation under a rising normal stress, then shearing at constant normal stress). Such a
+recording has an integer ``stage`` column (any test may have it; :data:`STAGE_COLUMN`) and one
+``# control[k]:`` line per stage ``k`` instead of ``# control:``, each in the grammar above::
+
+    # biomassfe-recording: 1
+    # test: oedometer
+    # e0: 0.8
+    # sign: compression_positive
+    # control[1]: axial_strain; radial_strain zero (strain-rate loading)
+    # control[2]: axial_stress; radial_strain zero (load hold)
+    # control[3]: axial_stress; radial_strain zero (unloading)
+    stage,time_s,axial_strain,axial_stress_Pa,radial_stress_Pa,void_ratio
+    1,0,0,10,10,0.8
+    1,100,0.01,35210,15122,0.782
+    2,200,0.0112,35210,15230,0.77984
+    ...
+
+A row's stage is the control that drove the sample from the previous row to it; the first row
+is the start state of its stage. Stage numbers are integers that rise by one from one stage to
+the next, the rows of a stage are consecutive, every stage has its ``# control[k]:`` line and
+every such line has rows. A ``constant`` constraint holds the header value; where the header
+has none (a simple-shear ``normal_stress_Pa`` column without the key), it holds the column's
+value at the stage's start (the previous stage's last row). A recording without a ``stage``
+column is one stage under its ``# control:`` line; the two forms are not mixed.
 
 Zero load
 ---------
@@ -148,6 +177,9 @@ TEST_COLUMNS: dict[str, tuple[str, ...]] = {
 #: Header keys every recording needs.
 REQUIRED_META = ("biomassfe-recording", "test", "e0", "sign", "control")
 
+#: The stage column of a staged recording (any test; see the module docstring).
+STAGE_COLUMN = "stage"
+
 # driven quantities and allowed constraint modes of the control grammar, per test
 _DRIVEN = {
     "oedometer": ("axial_stress", "axial_strain"),
@@ -194,6 +226,9 @@ _LOW_PA = 500.0  # below this a whole recording is taken to be in kPa (see the u
 _STRESS_COLUMNS = _PRESSURE_COLUMNS + ("deviator_stress_Pa", "shear_stress_Pa")
 
 _META_RE = re.compile(r"^#\s*([A-Za-z_][A-Za-z0-9_\-]*)\s*:\s*(.*?)\s*$")
+# '# control[k]: ...' of a staged recording (k as written, checked when read)
+_STAGE_CONTROL_RE = re.compile(r"^#\s*control\s*\[([^\]]*)\]\s*:\s*(.*?)\s*$")
+_STAGE_KEY_RE = re.compile(r"^control\[(\d+)\]$")
 
 
 class RecordingError(ValueError):
@@ -235,6 +270,27 @@ class Control:
         parts += [f"{q} {m}".strip() for q, m in self.constraints.items()]
         text = "; ".join(parts)
         return f"{text} ({self.note})" if self.note else text
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControlStage:
+    """One stage of a recording's loading program (:meth:`Recording.control_stages`).
+
+    Attributes:
+        number: the stage number of the ``stage`` column (None: a recording without one).
+        control: the stage's parsed ``# control[k]:`` (or ``# control:``) line.
+        start, stop: its rows, ``start`` to ``stop - 1`` (0-based); each row was reached
+            under this control from the row before it.
+    """
+
+    number: int | None
+    control: Control
+    start: int
+    stop: int
+
+    @property
+    def rows(self) -> slice:
+        return slice(self.start, self.stop)
 
 
 def parse_control(text: str, test: str) -> Control:
@@ -303,7 +359,22 @@ class Recording:
 
     @property
     def control(self) -> str:
+        """The ``# control:`` line ('' for a staged recording, see :meth:`stage_controls`)."""
         return str(self.meta.get("control", ""))
+
+    @property
+    def staged(self) -> bool:
+        """Whether the recording has a ``stage`` column or ``# control[k]:`` lines."""
+        return STAGE_COLUMN in self.columns or bool(self.stage_controls())
+
+    def stage_controls(self) -> dict[int, str]:
+        """Stage number -> its ``# control[k]:`` line, in header order (empty if none)."""
+        out = {}
+        for key, value in self.meta.items():
+            m = _STAGE_KEY_RE.match(key)
+            if m:
+                out[int(m.group(1))] = str(value)
+        return out
 
     @property
     def e0(self) -> float:
@@ -329,12 +400,46 @@ class Recording:
                 path=self.path, column=name) from None
 
     def parsed_control(self) -> Control:
-        """The ``# control:`` line parsed (see :func:`parse_control`)."""
+        """The ``# control:`` line parsed (see :func:`parse_control`); the first stage's
+        control for a staged recording (all of them: :meth:`control_stages`)."""
+        if self.staged:
+            return self.control_stages()[0].control
         try:
             return parse_control(self.control, self.test)
         except ValueError as exc:
             raise RecordingError(str(exc), path=self.path, line=_meta_line(self, "control"),
                                  key="control") from None
+
+    def control_stages(self) -> list[ControlStage]:
+        """The stages of the loading program in row order: one per run of equal ``stage``
+        values, or one for the whole of a recording without a ``stage`` column.
+
+        Raises :class:`RecordingError` for a stage without its ``# control[k]:`` line or a
+        control line that does not parse.
+        """
+        if STAGE_COLUMN not in self.columns:
+            return [ControlStage(number=None, control=self.parsed_control(), start=0,
+                                 stop=self.n)]
+        lines = self.stage_controls()
+        s = np.asarray(self.columns[STAGE_COLUMN], dtype=float)
+        cuts = [0, *(np.flatnonzero(np.diff(s) != 0) + 1).tolist(), int(s.size)]
+        out = []
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            k = int(s[a])
+            key = f"control[{k}]"
+            if k not in lines:
+                single = (" ('# control:' is for recordings without a stage column)"
+                          if "control" in self.meta else "")
+                raise RecordingError(f"{_row_ref(self, a)}column {STAGE_COLUMN!r}: stage {k} "
+                                     f"has no '# {key}:' line{single}", path=self.path,
+                                     line=_row_line(self, a), column=STAGE_COLUMN)
+            try:
+                ctl = parse_control(lines[k], self.test)
+            except ValueError as exc:
+                raise RecordingError(f"'# {key}:' {exc}", path=self.path,
+                                     line=_meta_line(self, key), key=key) from None
+            out.append(ControlStage(number=k, control=ctl, start=a, stop=b))
+        return out
 
     def copy(self, **changes) -> Recording:
         new = dataclasses.replace(
@@ -445,7 +550,20 @@ def _parse(text: str, path: str) -> Recording:
         raw = lines[i].strip()
         if raw.startswith("#"):
             m = _META_RE.match(raw)
-            if m:
+            ms = None if m else _STAGE_CONTROL_RE.match(raw)
+            if ms:
+                number = ms.group(1).strip()
+                if not re.fullmatch(r"\d+", number):
+                    raise RecordingError(f"'# control[{number}]:' - the stage number "
+                                         f"{number!r} is not an integer >= 0", path=path,
+                                         line=i + 1, key="control")
+                key = f"control[{int(number)}]"
+                if key in meta:
+                    raise RecordingError(f"header key {key!r} given twice (first on line "
+                                         f"{meta_lines[key]})", path=path, line=i + 1, key=key)
+                meta[key] = ms.group(2)
+                meta_lines[key] = i + 1
+            elif m:
                 key, value = m.group(1), m.group(2)
                 if key in meta:
                     raise RecordingError(f"header key {key!r} given twice (first on line "
@@ -548,7 +666,10 @@ def validate(rec: Recording) -> None:
         err(f"unsupported recording format version {_format_meta(version)}; this biomassfe "
             f"reads '# biomassfe-recording: {FORMAT_VERSION}'",
             _meta_line(rec, "biomassfe-recording"), key="biomassfe-recording")
+    staged = rec.staged
     for key in REQUIRED_META:
+        if key == "control" and staged:
+            continue  # checked with the stages below
         if key not in meta:
             err(f"missing required header line '# {key}: ...'", _end_of_meta(rec), key=key)
     if meta["test"] != rec.test:
@@ -589,26 +710,32 @@ def validate(rec: Recording) -> None:
     allowed = TEST_COLUMNS[test]
     header_line = None if rec.lines is None else rec.lines["header"]
     for name in rec.columns:
-        if name not in allowed:
+        if name not in allowed and name != STAGE_COLUMN:
             err(f"unknown column {name!r} for a {test} test; allowed: {list(allowed)}",
                 header_line, column=name)
-    try:
-        control = parse_control(rec.control, test)
-    except ValueError as exc:
-        err(str(exc), _meta_line(rec, "control"), key="control")
-    needed = list(QUANTITY_COLUMNS[(test, control.driven)])
-    for q, mode in control.constraints.items():
-        if mode == "recorded":
-            needed += QUANTITY_COLUMNS[(test, q)]
-        if mode == "constant" and (test, q) in _CONSTANT_KEYS:
-            key = _CONSTANT_KEYS[(test, q)]
-            if key not in meta and key not in rec.columns:
-                err(f"control says {q} constant but there is no '# {key}:' line",
-                    _meta_line(rec, "control"), key=key)
-    for name in needed:
-        if name not in rec.columns:
-            err(f"control {rec.control!r} needs the column {name!r}, which is missing",
-                header_line, column=name)
+    if staged:
+        controls = _stage_control_lines(rec, err)
+    else:
+        controls = [("control", rec.control, header_line)]
+    for key, text, missing_line in controls:
+        try:
+            control = parse_control(text, test)
+        except ValueError as exc:
+            err(str(exc) if key == "control" else f"'# {key}:' {exc}", _meta_line(rec, key),
+                key=key)
+        needed = list(QUANTITY_COLUMNS[(test, control.driven)])
+        for q, mode in control.constraints.items():
+            if mode == "recorded":
+                needed += QUANTITY_COLUMNS[(test, q)]
+            if mode == "constant" and (test, q) in _CONSTANT_KEYS:
+                ckey = _CONSTANT_KEYS[(test, q)]
+                if ckey not in meta and ckey not in rec.columns:
+                    err(f"{key} says {q} constant but there is no '# {ckey}:' line",
+                        _meta_line(rec, key), key=ckey)
+        for name in needed:
+            if name not in rec.columns:
+                err(f"{key} {text!r} needs the column {name!r}, which is missing",
+                    missing_line, column=name)
     n = rec.n
     if n == 0:
         err("no data rows (header only)", header_line)
@@ -623,6 +750,8 @@ def validate(rec: Recording) -> None:
             err(f"{_row_ref(rec, r)}column {name!r}: {v[r]!r} is not a finite number",
                 _row_line(rec, r), column=name)
 
+    if staged:
+        _check_stages(rec, err)
     if "time_s" in rec.columns:
         t = rec.columns["time_s"]
         if t[0] < 0:
@@ -642,6 +771,54 @@ def validate(rec: Recording) -> None:
                 _row_line(rec, r), column="void_ratio")
     _check_units(rec, err)
     _check_strains(rec, err)
+
+
+def _stage_control_lines(rec: Recording, err) -> list[tuple[str, str, int | None]]:
+    """``(key, text, line)`` of each ``# control[k]:`` line of a staged recording; the form
+    checks that need no rows (one form of control line, a stage column)."""
+    lines = rec.stage_controls()
+    if not lines:
+        single = "instead of '# control:' " if "control" in rec.meta else ""
+        err(f"the recording has a {STAGE_COLUMN!r} column: give one '# control[k]:' line per "
+            f"stage {single}(k = the stage number)", _end_of_meta(rec), key="control")
+    first = f"control[{next(iter(lines))}]"
+    if "control" in rec.meta:
+        err(f"both '# control:' (line {_meta_line(rec, 'control')}) and '# {first}:' are "
+            "given; a recording has one '# control:' line, or a 'stage' column and one "
+            "'# control[k]:' line per stage", _meta_line(rec, first), key=first)
+    if STAGE_COLUMN not in rec.columns:
+        err(f"'# {first}:' needs a {STAGE_COLUMN!r} column giving each row's stage (a recording "
+            "without one is a single stage under '# control:')", _meta_line(rec, first),
+            key=first)
+    return [(f"control[{k}]", text, _meta_line(rec, f"control[{k}]"))
+            for k, text in lines.items()]
+
+
+def _check_stages(rec: Recording, err) -> None:
+    """The stage column: integers, each stage's rows consecutive, numbered in order, every
+    stage with its control line and every control line with rows."""
+    s = np.asarray(rec.columns[STAGE_COLUMN], dtype=float)
+    bad = (s != np.round(s)) | (s < 0)
+    if bad.any():
+        r = int(np.flatnonzero(bad)[0])
+        err(f"{_row_ref(rec, r)}column {STAGE_COLUMN!r}: {s[r]!r} is not a stage number (an "
+            "integer >= 0)", _row_line(rec, r), column=STAGE_COLUMN)
+    d = np.diff(s)
+    jump = (d != 0) & (d != 1)
+    if jump.any():
+        r = int(np.flatnonzero(jump)[0]) + 1
+        how = "decreases" if d[r - 1] < 0 else "skips"
+        err(f"{_row_ref(rec, r)}column {STAGE_COLUMN!r} {how} from {s[r - 1]:g} to {s[r]:g}: "
+            "the rows of a stage are consecutive and the stages follow in order, the stage "
+            "number rising by one from one stage to the next", _row_line(rec, r),
+            column=STAGE_COLUMN)
+    stages = rec.control_stages()  # raises for a stage without its control line
+    numbers = {st.number for st in stages}
+    for k in rec.stage_controls():
+        if k not in numbers:
+            err(f"'# control[{k}]:' is for stage {k}, which no row has (the {STAGE_COLUMN!r} "
+                f"column has stages {sorted(numbers)})", _meta_line(rec, f"control[{k}]"),
+                key=f"control[{k}]")
 
 
 def _check_units(rec: Recording, err) -> None:
@@ -774,7 +951,7 @@ def write_recording(path, rec: Recording, *, digits: int | None = 10) -> None:
     for key, value in rec.meta.items():
         if key in first:
             continue
-        if not _META_RE.match(f"# {key}: x"):
+        if not (_META_RE.match(f"# {key}: x") or _STAGE_KEY_RE.match(key)):
             raise ValueError(f"header key {key!r} is not a valid name")
         out.append(f"# {key}: {_format_meta(value)}")
     names = list(rec.columns)
@@ -797,7 +974,7 @@ def make_recording(test: str, columns: dict, **meta) -> Recording:
     m.update({k: (float(v) if isinstance(v, (int, float, np.floating)) and
                   not isinstance(v, bool) else v) for k, v in meta.items()})
     m.setdefault("sign", SIGN)
-    order = TEST_COLUMNS.get(test, tuple(columns))
+    order = (STAGE_COLUMN, *TEST_COLUMNS.get(test, tuple(columns)))
     cols = {k: np.asarray(columns[k], dtype=float) for k in order if k in columns}
     cols.update({k: np.asarray(v, dtype=float) for k, v in columns.items() if k not in cols})
     return Recording(test=test, meta=m, columns=cols)

@@ -96,12 +96,16 @@ def _lab():
 def default_columns(rec) -> list[str]:
     """The response columns of ``rec`` compared by default (see ``_RESPONSES``).
 
-    From each group the first column present is taken; columns with no range are dropped.
+    From each group the first column present is taken; columns with no range are dropped. A
+    staged recording compares the response columns of each of its stages' controls.
     """
-    driven = rec.parsed_control().driven
-    groups = _RESPONSES.get((rec.test, driven))
-    if groups is None:
-        groups = tuple((c,) for c in rec.columns if c != "time_s")
+    groups = ()
+    for st in rec.control_stages():
+        more = _RESPONSES.get((rec.test, st.control.driven))
+        if more is None:
+            groups = tuple((c,) for c in rec.columns if c not in ("time_s", "stage"))
+            break
+        groups += tuple(g for g in more if g not in groups)
     out = []
     for group in groups:
         for c in group:
@@ -119,12 +123,17 @@ def subsample(rec, max_rows: int | None):
 
     The lab integrates between rows with the model's own error control, so fewer rows make a
     replay faster at a small loss of accuracy (the comparison is then on those rows only).
+    A staged recording keeps the last row of every stage too (where its control changes), so
+    it may keep a few more.
     """
     if max_rows is None or rec.n <= max_rows:
         return rec
     if max_rows < 2:
         raise ValueError("max_rows must be at least 2")
     idx = np.unique(np.round(np.linspace(0, rec.n - 1, max_rows)).astype(int))
+    if "stage" in rec.columns:
+        ends = np.flatnonzero(np.diff(np.asarray(rec.columns["stage"])) != 0)
+        idx = np.union1d(idx, ends)
     return rec.copy(columns={k: np.asarray(v)[idx] for k, v in rec.columns.items()},
                     path=rec.path)
 

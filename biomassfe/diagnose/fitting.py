@@ -200,15 +200,17 @@ class ModelFactory:
 
 # -- rows and residuals ----------------------------------------------------------------------
 def path_columns(rec) -> list[str]:
-    """The recorded columns the loading program of ``rec`` follows."""
+    """The recorded columns the loading program of ``rec`` follows (in any of its stages)."""
     try:
-        ctl = rec.parsed_control()
+        controls = [st.control for st in rec.control_stages()]
     except Exception:  # noqa: BLE001 - a recording the element lab does not know
         return []
-    cols = list(_PATH_COLUMNS.get((rec.test, ctl.driven), ()))
-    for q, mode in ctl.constraints.items():
-        if mode == "recorded":
-            cols += _PATH_COLUMNS.get((rec.test, q), ())
+    cols = []
+    for ctl in controls:
+        cols += _PATH_COLUMNS.get((rec.test, ctl.driven), ())
+        for q, mode in ctl.constraints.items():
+            if mode == "recorded":
+                cols += _PATH_COLUMNS.get((rec.test, q), ())
     return [c for c in dict.fromkeys(cols) if c in rec.columns]
 
 

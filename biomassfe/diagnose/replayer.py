@@ -135,40 +135,33 @@ FAST_STRESS_STEP = 0.05
 TIME_SCALE_SHARE = 0.25
 
 
-def _substeps(kinds, table, start, p_min, strain_step, stress_step, max_substeps=1000):
-    # the lab's auto_substeps rule with other step limits
-    path = np.vstack([start, table])
-    inc = np.abs(np.diff(path, axis=0))
-    size = np.maximum(np.maximum(np.abs(path[1:]), np.abs(path[:-1])), p_min)
-    stress = np.array([k == "stress" for k in kinds])
-    need = np.where(stress, inc / size / stress_step, inc / strain_step)
-    n = np.ceil(need.max(axis=1) - 1e-9).astype(int)
-    return tuple(int(x) for x in np.clip(n, 1, max_substeps))
-
-
 def _fast_replay(element, model, rec: Recording) -> Recording:
     """:func:`biomassfe.lab.element.replay` with coarser driver steps (same program)."""
     import dataclasses
 
-    prog, offsets = element.replay_program(rec, substeps_per_row=1)
-    stage = prog.stages[0]
-    kinds = [c.kind for c in stage.controls]
-    s0 = prog.initial_local_stress()
-    flat = s0.reshape(9)[[0, 4, 8, 1, 5, 2]]
-    start = np.where(np.array(kinds) == "stress", flat, 0.0)
-    table = np.asarray(stage.table)
-    subs = np.array(_substeps(kinds, table, start, element.P0_DEFAULT, FAST_STRAIN_STEP,
-                              FAST_STRESS_STEP))
+    prog, offsets = element.replay_program(rec, max_step=(FAST_STRAIN_STEP, FAST_STRESS_STEP))
     tau = getattr(model, "time_scale_s", None)
     t = rec.columns.get("time_s")
-    if tau is not None and t is not None and len(t) == len(subs) + 1:
+    if tau is not None and t is not None:
         # rows whose coarse steps would outlast the model's time scale keep the lab's steps
-        slow = np.diff(np.asarray(t, dtype=float)) / subs > TIME_SCALE_SHARE * tau
-        if slow.any():
-            exact = np.array(element.auto_substeps(kinds, table, start, element.P0_DEFAULT))
-            subs = np.where(slow, np.maximum(subs, exact), subs)
-    subs = tuple(int(x) for x in subs)
-    prog = dataclasses.replace(prog, stages=(dataclasses.replace(stage, substeps=subs),))
+        t = np.asarray(t, dtype=float)
+        exact_prog = None
+        stages = []
+        a = 1  # the stage's first row
+        for i, stage in enumerate(prog.stages):
+            subs = np.array(stage.substeps)
+            b = a + len(subs)
+            slow = np.diff(t[a - 1:b]) / subs > TIME_SCALE_SHARE * tau
+            if slow.any():
+                if exact_prog is None:
+                    exact_prog, _ = element.replay_program(rec)
+                exact = np.array(exact_prog.stages[i].substeps)
+                subs = np.where(slow, np.maximum(subs, exact), subs)
+                stage = dataclasses.replace(stage, substeps=tuple(int(x) for x in subs))
+            stages.append(stage)
+            a = b
+        prog = dataclasses.replace(prog, stages=tuple(stages))
+    s0 = prog.initial_local_stress()
     st = model.initial_state(1, s0, prog.e0)
     hist = element.simulate(model, prog, st)
     t = rec.columns.get("time_s")

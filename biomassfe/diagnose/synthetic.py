@@ -147,7 +147,7 @@ def lab_suite(rng, base, kind: str | None = None) -> tuple[str, list]:
 
 def add_noise(rec: Recording, rng, level: float) -> Recording:
     """Gaussian noise of ``level`` x range on every column but time and the prescribed ones."""
-    skip = set(path_columns(rec)) | {"time_s"}
+    skip = set(path_columns(rec)) | {"time_s", "stage"}
     cols = {}
     for c, v in rec.columns.items():
         v = np.asarray(v, dtype=float)

@@ -185,7 +185,7 @@ def compare(rec, model_rec) -> dict[str, tuple[float, float]]:
     out = {}
     k = int(model_rec.meta.get("seating_rows", 0))  # seating rows are not compared
     for name, v in rec.columns.items():
-        if name == "time_s":
+        if name in ("time_s", "stage"):
             continue
         m = model_rec.columns[name][k:]
         v = v[k:]
@@ -193,6 +193,13 @@ def compare(rec, model_rec) -> dict[str, tuple[float, float]]:
         d = m - v
         out[name] = (float(np.sqrt(np.mean(d**2)) / span), float(np.abs(d).max() / span))
     return out
+
+
+def _print_control(rec) -> None:
+    if not rec.staged:
+        print(f"  control: {rec.control}")
+    for k, text in rec.stage_controls().items():
+        print(f"  control[{k}]: {text}")
 
 
 def run(args) -> int:
@@ -233,7 +240,7 @@ def run(args) -> int:
                                      labels=[stem, f"model ({label})"])
             print(f"replay of {args.recording} ({rec.test}, {rec.n} rows) with {label}: "
                   f"{elapsed:.2f} s")
-            print(f"  control: {rec.control}")
+            _print_control(rec)
             if "seating_floor_Pa" in model_rec.meta:
                 m = model_rec.meta
                 print(f"  seating floor {m['seating_floor_Pa']:g} Pa: "
@@ -254,7 +261,7 @@ def run(args) -> int:
             if not args.no_plot:
                 png = plot_recording(rec, out / f"{stem}.png", labels=[label])
             print(f"{program.name} with {label}: {rec.n} rows, {elapsed:.2f} s")
-            print(f"  control: {rec.control}")
+            _print_control(rec)
             final = ", ".join(_fmt(k, v[-1]) for k, v in rec.columns.items())
             print(f"  final: {final}")
         print(f"  wrote {csv}")

@@ -42,7 +42,7 @@ step and time. Non-finite stresses raise too.
 Output: :func:`simulate` returns a :class:`History` (tensors, tension positive);
 :func:`run_program` converts it into a :class:`~biomassfe.recordings.Recording` (compression
 positive, the DESIGN columns of the test) and :func:`replay` re-runs a recording's loading
-program from its ``# control:`` line.
+program from its ``# control:`` line, or stage by stage from its ``# control[k]:`` lines.
 """
 
 from __future__ import annotations
@@ -56,6 +56,7 @@ import numpy as np
 
 from biomassfe.recordings import (
     SIGN,
+    STAGE_COLUMN,
     TEST_COLUMNS,
     Recording,
     RecordingError,
@@ -266,6 +267,9 @@ class Program:
         p0: initial mean pressure, Pa, compression positive.
         K0: initial ratio of lateral (y, z) to axial (x) stress.
         control: the ``# control:`` line written into the recording.
+        stage_controls: instead of ``control``, one control line per recorded stage (in
+            order): the recording then has a ``stage`` column numbering the recorded stages
+            from 1 and a ``# control[k]:`` line for each.
         meta: further header keys (``cell_pressure_Pa``, ...).
         columns: recording columns (default: all of the test's, :data:`TEST_COLUMNS`).
         initial_stress: full initial Cauchy stress in the control frame (tension positive,
@@ -286,6 +290,7 @@ class Program:
     frame: np.ndarray | None = None
     frame_spin: np.ndarray | None = None
     name: str = ""
+    stage_controls: tuple[str, ...] = ()
 
     def __post_init__(self):
         if not (math.isfinite(self.e0) and self.e0 > 0):
@@ -298,6 +303,14 @@ class Program:
             raise ProgramError("a program needs at least one stage")
         if not any(s.record for s in self.stages):
             raise ProgramError("a program needs at least one recorded stage")
+        if self.stage_controls:
+            recorded = sum(1 for s in self.stages if s.record)
+            if len(self.stage_controls) != recorded:
+                raise ProgramError(f"stage_controls has {len(self.stage_controls)} lines for "
+                                   f"{recorded} recorded stages; allowed: one per recorded "
+                                   "stage")
+            if self.control:
+                raise ProgramError("give control or stage_controls, not both")
         if self.frame is not None:
             R = np.asarray(self.frame, dtype=float)
             if R.shape != (3, 3) or not np.allclose(R @ R.T, _I3, atol=1e-10) or \
@@ -813,6 +826,8 @@ def history_columns(hist: History, names: Iterable[str], *, offsets: dict | None
             v = -s[:, 0, 1]
         elif name == "void_ratio":
             v = hist.void_ratio
+        elif name == STAGE_COLUMN:
+            v = hist.stage + 1.0  # the program's stage, from 1
         else:
             raise ValueError(f"no column {name!r} can be computed by the element lab")
         out[name] = np.array(v, dtype=float)
@@ -852,10 +867,20 @@ def recording_from_history(model, program: Program, hist: History) -> Recording:
     names = list(program.columns or TEST_COLUMNS[program.test])
     if "time_s" not in names:
         names.insert(0, "time_s")
+    if program.stage_controls and STAGE_COLUMN not in names:
+        names.insert(0, STAGE_COLUMN)
     cols = history_columns(hist, names)
     meta: dict = {"biomassfe-recording": 1.0, "test": program.test,
                   "e0": float(hist.void_ratio[0]), "sign": SIGN, "units": "SI",
                   "control": program.control}
+    if program.stage_controls:
+        # recorded stages numbered from 1, in program order
+        recorded = [i for i, st in enumerate(program.stages) if st.record]
+        number = {i: float(k + 1) for k, i in enumerate(recorded)}
+        cols[STAGE_COLUMN] = np.array([number[int(i)] for i in hist.stage])
+        del meta["control"]
+        for k, text in enumerate(program.stage_controls):
+            meta[f"control[{k + 1}]"] = text
     mm = model_meta(model)
     if "particle_density_kg_m3" in mm:
         meta["particle_density_kg_m3"] = mm.pop("particle_density_kg_m3")
@@ -880,14 +905,16 @@ AUTO_STRESS_STEP = 0.05
 
 
 def auto_substeps(kinds, table: np.ndarray, start: np.ndarray, p_min: float = P0_DEFAULT,
-                  max_substeps: int = 1000) -> tuple[int, ...]:
-    """Driver steps per row so that no step drives more than :data:`AUTO_STRAIN_STEP` of
-    nominal strain or a relative stress change of :data:`AUTO_STRESS_STEP`."""
+                  max_substeps: int = 1000, *, strain_step: float = AUTO_STRAIN_STEP,
+                  stress_step: float = AUTO_STRESS_STEP) -> tuple[int, ...]:
+    """Driver steps per row so that no step drives more than ``strain_step`` of nominal strain
+    (default :data:`AUTO_STRAIN_STEP`) or a relative stress change of ``stress_step``
+    (:data:`AUTO_STRESS_STEP`)."""
     path = np.vstack([start, table])
     inc = np.abs(np.diff(path, axis=0))
     size = np.maximum(np.maximum(np.abs(path[1:]), np.abs(path[:-1])), p_min)
     stress = np.array([k == "stress" for k in kinds])
-    need = np.where(stress, inc / size / AUTO_STRESS_STEP, inc / AUTO_STRAIN_STEP)
+    need = np.where(stress, inc / size / stress_step, inc / strain_step)
     n = np.ceil(need.max(axis=1) - 1e-9).astype(int)
     return tuple(int(x) for x in np.clip(n, 1, max_substeps))
 
@@ -952,18 +979,37 @@ def noise_level(values, times=None) -> float:
 
 
 def seating(recording: Recording, p_min: float = P0_DEFAULT) -> Seating:
-    """The seating of ``recording`` (see :class:`Seating` and :func:`replay`)."""
-    col = _SEATED.get((recording.test, recording.parsed_control().driven))
+    """The seating of ``recording`` (see :class:`Seating` and :func:`replay`).
+
+    In a staged recording the noise is that of the stages driven by the stress, and the floor
+    holds in them (the first stage's rows below it are the seating when that stage is one).
+    """
+    stages = recording.control_stages()
+    seated = [st for st in stages if (recording.test, st.control.driven) in _SEATED]
+    col = _SEATED[(recording.test, seated[0].control.driven)] if seated else None
     if col is None or col not in recording.columns:
         return Seating(None, float(p_min), 0.0, 0, ())
     v = np.asarray(recording.columns[col], dtype=float)
-    noise = noise_level(v, recording.columns.get("time_s"))
+    t = recording.columns.get("time_s")
+    if len(stages) > 1:
+        # the noise of the stress where it was prescribed (elsewhere it is a response)
+        idx = np.concatenate([np.arange(st.start, st.stop) for st in seated])
+        noise = noise_level(v[idx], None if t is None else np.asarray(t)[idx])
+    else:
+        noise = noise_level(v, t)
     given = recording.meta.get("seating_floor_Pa")
     if isinstance(given, float) and math.isfinite(given) and given > 0:
         floor = max(float(p_min), given)
     else:
         floor = max(float(p_min), SEATING_NOISE_FACTOR * noise)
     above = np.flatnonzero(v >= floor * (1.0 - 1e-6))  # a floor written to 10 digits
+    if len(stages) > 1:
+        low = v < floor * (1.0 - 1e-6)
+        k = int(above[0]) if seated[0] is stages[0] and above.size else 0
+        k = min(k, stages[0].stop - 1)  # the seating lies in the first stage
+        clamped = tuple(int(i) for st in seated for i in range(max(st.start, k), st.stop)
+                        if low[i])
+        return Seating(col, floor, noise, k, clamped)
     if above.size == 0 or above[0] >= v.size - 1:
         raise RecordingError(
             f"column {col!r} stays below the seating floor {floor:g} Pa "
@@ -1013,12 +1059,16 @@ def without_seating(recording: Recording, seat: Seating | None = None) -> Record
 
 
 def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
-                   p_min: float = P0_DEFAULT) -> tuple[Program, dict]:
+                   p_min: float = P0_DEFAULT,
+                   max_step: tuple[float, float] | None = None) -> tuple[Program, dict]:
     """The program that reproduces ``recording``'s loading (see :func:`replay`).
 
     ``recording`` must start at or above its seating floor (:func:`without_seating`); driven
-    stress targets of later rows below the floor are raised to it. Returns the program and the
-    strain offsets of the first row.
+    stress targets of later rows below the floor are raised to it. A staged recording gives
+    one program stage per recording stage, each under its own control. ``max_step``: the
+    (nominal strain, relative stress) step limits of the automatic substeps (default
+    :data:`AUTO_STRAIN_STEP`, :data:`AUTO_STRESS_STEP`). Returns the program and the strain
+    offsets of the first row.
     """
     rec = recording
     seat = seating(rec, p_min)
@@ -1030,16 +1080,69 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
             isinstance(substeps_per_row, (int, np.integer)) and substeps_per_row >= 1):
         raise ProgramError(f"substeps_per_row = {substeps_per_row!r} is invalid; allowed: an "
                            "integer >= 1, or None (automatic)")
-    ctl = rec.parsed_control()
-    test = rec.test
+    limits = {} if max_step is None else {"strain_step": float(max_step[0]),
+                                          "stress_step": float(max_step[1])}
     n = rec.n
     if n < 2:
         raise RecordingError("replay needs at least two rows", path=rec.path)
+    parts = rec.control_stages()
+    offsets: dict = {}
+    targets = []
+    for part in parts:
+        # a 'constant' constraint without its header key holds the stage-start row's value
+        kinds, table, spin, start = _replay_targets(rec, part.control, seat.floor_Pa,
+                                                    max(part.start - 1, 0), offsets)
+        targets.append((kinds, table))
+        if part is parts[0]:
+            sa0, sr0, tau0 = start
+    if sa0 is None or sr0 is None or (sa0 + 2.0 * sr0) / 3.0 < p_min:
+        sa0 = sr0 = p_min if sa0 is None or sa0 < p_min else sa0
+        if (sa0 + 2 * sr0) / 3 < p_min:
+            sa0 = sr0 = p_min
+    s0 = -np.diag([sa0, sr0, sr0])
+    s0[0, 1] = s0[1, 0] = -tau0
+    t = rec.columns.get("time_s")
+    times = np.asarray(t, dtype=float) if t is not None else np.arange(n, dtype=float)
+    stages = []
+    for part, (kinds, table) in zip(parts, targets, strict=True):
+        # rows a .. b-1, reached from row a-1 (the previous stage's end, or the start)
+        a, b = max(part.start, 1), part.stop
+        if b <= a:
+            continue  # a first stage of the start row alone
+        T = float(times[b - 1] - times[a - 1])
+        fr = tuple(((times[a:b] - times[a - 1]) / T).tolist())
+        fr = fr[:-1] + (1.0,)
+        ctrl = tuple(Control(k, target=0.0) for k in kinds)
+        if substeps_per_row is None:
+            if a == 1:
+                start = np.where(np.array(kinds) == "stress", s0.reshape(9)[_FLAT], 0.0)
+            else:
+                start = table[a - 1]
+            subs = auto_substeps(kinds, table[a:b], start, p_min, **limits)
+        else:
+            subs = int(substeps_per_row)
+        name = "replay" if part.number is None else f"replay stage {part.number}"
+        stages.append(Stage(T, ctrl, fr, subs, spin, None, True, False, table[a:b], name))
+    prog = Program(test=rec.test, stages=tuple(stages), e0=rec.e0, control=rec.control,
+                   columns=tuple(rec.columns), initial_stress=s0, name="replay")
+    return prog, offsets
+
+
+def _replay_targets(rec: Recording, ctl, floor_Pa: float, first: int, offsets: dict):
+    """Targets of every row of ``rec`` under the control ``ctl`` (:func:`replay_program`).
+
+    Returns ``(kinds, table, spin, (sa0, sr0, tau0))``: the control kind of each component,
+    the ``(n, 6)`` targets (nominal strain from row 0, or stress, tension positive), the
+    shear spin and the start stresses of row 0 (compression positive; None where unknown).
+    ``first`` is the row whose value a ``constant`` constraint without its header key holds;
+    the strain offsets of row 0 are added to ``offsets``.
+    """
+    test = rec.test
+    n = rec.n
     meta = rec.meta
     col = rec.columns.get
     kinds = ["strain"] * 6
     table = np.zeros((n, 6))  # targets at every row (row 0 unused)
-    offsets: dict = {}
     sa0 = sr0 = None  # initial axial / radial stress, compression positive
     tau0 = 0.0
     spin = None
@@ -1056,7 +1159,7 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
             table[:, 0] = nominal("axial_strain")
         else:
             kinds[0] = "stress"
-            table[:, 0] = -(np.maximum(rec.column("axial_stress_Pa"), seat.floor_Pa)
+            table[:, 0] = -(np.maximum(rec.column("axial_stress_Pa"), floor_Pa)
                             if test == "oedometer"
                             else rec.column("mean_stress_Pa") + 2.0 / 3.0 * q)
         if test == "triaxial":
@@ -1081,7 +1184,7 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
         if ctl.driven == "mean_stress":
             kinds[0] = kinds[1] = kinds[2] = "stress"
             table[:, 0] = table[:, 1] = table[:, 2] = -np.maximum(rec.column("mean_stress_Pa"),
-                                                                  seat.floor_Pa)
+                                                                  floor_Pa)
         else:
             v = rec.column("volumetric_strain")
             offsets["volumetric_strain"] = float(v[0])
@@ -1096,7 +1199,7 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
         elif "normal_stress_Pa" in meta:
             normal = np.full(n, float(meta["normal_stress_Pa"]))
         else:
-            normal = np.full(n, float(rec.column("normal_stress_Pa")[0]))
+            normal = np.full(n, float(rec.column("normal_stress_Pa")[first]))
         table[:, 0] = -normal
         sa0 = float(col("normal_stress_Pa")[0]) if col("normal_stress_Pa") is not None \
             else float(normal[0])
@@ -1112,28 +1215,7 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
             tau0 = float(col("shear_stress_Pa")[0])
     else:  # validate() refuses other tests
         raise RecordingError(f"replay of {test!r} recordings is not supported", path=rec.path)
-
-    if sa0 is None or sr0 is None or (sa0 + 2.0 * sr0) / 3.0 < p_min:
-        sa0 = sr0 = p_min if sa0 is None or sa0 < p_min else sa0
-        if (sa0 + 2 * sr0) / 3 < p_min:
-            sa0 = sr0 = p_min
-    s0 = -np.diag([sa0, sr0, sr0])
-    s0[0, 1] = s0[1, 0] = -tau0
-    t = col("time_s")
-    times = np.asarray(t, dtype=float) if t is not None else np.arange(n, dtype=float)
-    T = float(times[-1] - times[0])
-    fr = tuple(((times[1:] - times[0]) / T).tolist())
-    fr = fr[:-1] + (1.0,)
-    ctrl = tuple(Control(k, target=0.0) for k in kinds)
-    if substeps_per_row is None:
-        start = np.where(np.array(kinds) == "stress", s0.reshape(9)[_FLAT], 0.0)
-        subs = auto_substeps(kinds, table[1:], start, p_min)
-    else:
-        subs = int(substeps_per_row)
-    stage = Stage(T, ctrl, fr, subs, spin, None, True, False, table[1:], "replay")
-    prog = Program(test=test, stages=(stage,), e0=rec.e0, control=rec.control,
-                   columns=tuple(rec.columns), initial_stress=s0, name="replay")
-    return prog, offsets
+    return kinds, table, spin, (sa0, sr0, tau0)
 
 
 def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
@@ -1143,10 +1225,13 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
     The ``# control:`` line and the controlled columns define the path (e.g. a drained
     triaxial recording drives its ``axial_strain`` with the radial stress held at
     ``cell_pressure_Pa``; a stress-controlled oedometer drives ``axial_stress_Pa`` with zero
-    radial strain, holds included). Rows are one unit of time apart when there is no
-    ``time_s`` column. The start is the first replayed row's stress (``# K0:`` or isotropic
-    where the lateral stress was not measured; at least 10 Pa isotropic) and void ratio,
-    unless a ``state`` is given.
+    radial strain, holds included). A staged recording (a ``stage`` column and one
+    ``# control[k]:`` line per stage) is replayed stage by stage, each under its own control
+    from the state where the previous stage ended; a row's stage drives the step from the row
+    before it, so the path has no jump at a stage boundary. Rows are one unit of time apart
+    when there is no ``time_s`` column. The start is the first replayed row's stress
+    (``# K0:`` or isotropic where the lateral stress was not measured; at least 10 Pa
+    isotropic) and void ratio, unless a ``state`` is given.
 
     Zero load. The model has no stiffness at zero stress, so a stress-driven test
     (oedometer driven by ``axial_stress_Pa``, isotropic by ``mean_stress_Pa``) that starts at
@@ -1196,10 +1281,12 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
     if t is not None:
         hist.time = np.asarray(t, dtype=float).copy()
     cols = history_columns(hist, list(rec.columns), offsets=offsets)
+    if STAGE_COLUMN in cols:
+        cols[STAGE_COLUMN] = np.asarray(rec.columns[STAGE_COLUMN], dtype=float).copy()
     if k:
         # the seating rows hold the start state
         for name, v in cols.items():
-            if name == "time_s":
+            if name in ("time_s", STAGE_COLUMN):
                 cols[name] = np.asarray(recording.columns[name], dtype=float).copy()
             else:
                 cols[name] = np.concatenate([np.full(k, v[0]), v])
