@@ -1,7 +1,7 @@
 """Laboratory recordings: reading, validating and writing the biomassfe recording format.
 
 A recording is a CSV file with ``#`` metadata lines first, then a header row and data rows
-(DESIGN.md, "Recording format")::
+(format version 1, defined by this module)::
 
     # biomassfe-recording: 1
     # test: triaxial

@@ -25,8 +25,7 @@ change the constants ``kappa`` and ``rate_factor``):
 The kernel updates the state arrays in place, one point at a time, and copies each point's old
 values into ``saved`` as it reads them, so that the caller can put the state back when the step
 fails (a return that did not converge, a non-finite result). That costs one streamed write per
-point (measured 4-14 % of the update, most at 1e6 points, where the fresh buffer's page faults
-count too); writing the results to scratch arrays and copying them over on success would cost
+point, where writing the results to scratch arrays and copying them over on success would cost
 a write, a read and a second write.
 """
 

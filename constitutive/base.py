@@ -9,7 +9,7 @@ dataclass) and works on arrays of N material points at once:
   lives inside ``update``,
 * ``wave_speed(state)`` returns ``(n,)`` in m/s for the stable time step.
 
-Conventions (see DESIGN.md): SI units, Cauchy stress, tension positive. The void ratio evolves
+Conventions (all models): SI units, Cauchy stress, tension positive. The void ratio evolves
 with the volumetric rate of deformation, ``de/dt = (1 + e) tr D``, in every model, so the bulk
 density ``rho_p / (1 + e)`` is always available.
 """
@@ -279,11 +279,6 @@ def deviator(a: np.ndarray) -> np.ndarray:
 
 def sym(a: np.ndarray) -> np.ndarray:
     return 0.5 * (a + np.swapaxes(a, 1, 2))
-
-
-def jaumann_spin_term(stress: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """W.sigma - sigma.W: add ``dt`` times this to a co-rotational increment (Jaumann rate)."""
-    return W @ stress - stress @ W
 
 
 def mean_pressure(stress: np.ndarray) -> np.ndarray:

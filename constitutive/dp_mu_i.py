@@ -14,7 +14,7 @@ Formulation (Table 5.1, with the shear measure discussed below)::
     sigma = lambda(p) tr(eps_e) I + 2 G(p) eps_e         elasticity, E = E(p)   (T5)
     de/dt = (1 + e) tr D
 
-Shear measure (the question raised in ``reference/parameters.md``). Table 5.1 writes
+Shear measure (which stress measure ``mu`` multiplies). Table 5.1 writes
 ``q = sqrt(3/2) |s|`` and ``F = q - mu p``. In simple shear ``q = sqrt(3) tau``, so with that
 reading a material with ``mu_s = tan 39.2 deg`` would flow in simple shear, and down an
 incline, at ``tau / p = mu_s / sqrt(3) = 0.47`` (25 deg). That contradicts where ``mu_s`` comes

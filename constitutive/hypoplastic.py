@@ -12,9 +12,9 @@ Rate equation (Table 2.1), with ``s_hat = sigma / tr(sigma)`` and ``s_hat* = s_h
     h_i = 1/c1^2 + 1/3 - ((e_i0 - e_d0)/(e_c0 - e_d0))^alpha / (c1 sqrt 3)
     de/dt = (1 + e) tr D   (integrated exactly over a step: 1 + e = (1 + e0) exp(tr D dt))
 
-``h_i`` carries a minus sign before the alpha term (the thesis prints a plus; see
-``reference/parameters.md``): only with the minus sign does isotropic compression from the
-loosest state follow ``e = e_i(p)``, which ``tests/constitutive/test_hypoplastic.py`` checks.
+``h_i`` carries a minus sign before the alpha term (Table 2.1 prints a plus): only with the
+minus sign does isotropic compression from the loosest state follow ``e = e_i(p)``, which
+``tests/constitutive/test_hypoplastic.py`` checks.
 
 Time integration. ``update`` advances the stress with the rate above plus the Jaumann spin
 term ``W sigma - sigma W`` (D and W held constant over the step):

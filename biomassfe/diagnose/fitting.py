@@ -367,7 +367,7 @@ class Evaluator:
         return self.blocks_of(self.simulate(model, which), which)
 
 
-def scaled_vector(ev: Evaluator, blocks: Sequence[np.ndarray]) -> np.ndarray:
+def scaled_vector(blocks: Sequence[np.ndarray]) -> np.ndarray:
     """The fit's residual vector: fit-row blocks scaled by ``1/sqrt(rows x columns x R)``."""
     R = len(blocks)
     return np.concatenate([(b / math.sqrt(b.shape[1] * b.shape[0] * R)).ravel()
@@ -400,7 +400,7 @@ def jacobian(factory, ev: Evaluator, params: Sequence[Param], values: Mapping[st
             model = factory(v)
         except Exception:  # noqa: BLE001
             model = None
-        return scaled_vector(ev, ev.blocks(model, "fit"))
+        return scaled_vector(ev.blocks(model, "fit"))
 
     f0 = vec(u)
     if ev.failure() is not None:

@@ -1,6 +1,6 @@
 """The diagnosis: calibrate, test for structure, locate, attribute, decide.
 
-:func:`diagnose` runs the six steps of issue 4 on a set of recordings and returns a
+:func:`diagnose` applies the decision rule below to a set of recordings and returns a
 :class:`Diagnosis` whose :meth:`Diagnosis.as_dict` is the ``OUT.json`` contract::
 
     {"model", "verdict", "rmse_before", "rmse_after", "mismatch": [{file, axis, start, end,
@@ -423,7 +423,7 @@ def _screen(names_m, model, start, base_values, bps, fac0, ev: Evaluator,
     jobs = [(name, label, form) for name in names_m for label, form in cand.forms(name)]
 
     def score(c, res):
-        vec = scaled_vector(ev, res.blocks)
+        vec = scaled_vector(res.blocks)
         # the linearised joint optimum (unclipped: it ranks candidates); the clipped base
         # shift is one start of the joint refit
         pblocks = unscale_vector(ev, project(vec))
@@ -703,9 +703,9 @@ def _score_folds(c: Candidate, folds, base_fit: FitOutcome, ev: Evaluator, cfg, 
     ho_aug, ho_ref, ho_noise, parts = 0.0, 0.0, 0.0, []
     for k, (train, test, label) in enumerate(folds):
         # the joint fit's values are one more start (a start, not a constraint: a training
-        # optimum elsewhere is found and scored there); without it the short fits on half the
-        # rows missed a strong creep the joint fit had pinned to 10 % (held-out gain -1 %
-        # instead of +101 %)
+        # optimum elsewhere is found and scored there): from the grid alone, a short fit on
+        # half the rows can miss a strong mechanism that the joint fit has already pinned down,
+        # and the held-out gain would then understate it
         res = fit(fac, ev, c.params, grid[0], fixed=c.base_values, masks=train,
                   multistart=len(grid) + 1, extra_starts=grid[1:] + [dict(c.values)], keep=1,
                   budget=len(grid) + 1 + cfg.heldout_budget, seed=cfg.seed + seed + k)

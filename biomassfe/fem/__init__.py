@@ -1,5 +1,8 @@
-"""DOLFINx glue: spaces, kinematics at quadrature points, forces, lumped mass.
+"""DOLFINx glue and the linear-triangle arithmetic of the solver: kinematics at quadrature
+points, forces, lumped mass, patches, transfer between meshes.
 
-Importing anything here imports DOLFINx. Differences between DOLFINx releases are handled in
+Importing this package imports no DOLFINx. :mod:`biomassfe.fem.compat` and
+:mod:`biomassfe.fem.distributed` (which goes through it) import DOLFINx; the other modules are
+plain numpy and numba. Differences between DOLFINx releases are handled in
 :mod:`biomassfe.fem.compat` and nowhere else.
 """

@@ -49,6 +49,7 @@ __all__ = [
     "form",
     "input_node_indices",
     "sum_shared",
+    "function",
     "function_space",
     "function_values",
     "get_quadrature_values",
@@ -331,6 +332,12 @@ def num_owned_dofs(V: Any) -> int:
     """Number of array entries of a Function on ``V`` that this rank owns (blocks times block
     size); the owned entries come first in ``u.x.array``. All versions."""
     return V.dofmap.index_map.size_local * V.dofmap.index_map_bs
+
+
+def function(V: Any, name: str) -> Any:
+    """A Function on ``V`` with all values zero, called ``name`` in the files it is written to.
+    All versions (``dolfinx.fem.Function(V, name=name)``)."""
+    return dolfinx.fem.Function(V, name=name)
 
 
 def function_values(u: Any) -> np.ndarray:

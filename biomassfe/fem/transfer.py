@@ -459,8 +459,8 @@ def locate(
 
 # --------------------------------------------------------------------------- nodal fields
 def _check_meshes(old_mesh: TriMesh, new_mesh: TriMesh) -> None:
-    """Refuse inverted or collapsed cells: the old mesh would overlap itself (STYLE: never
-    carry on after an inverted cell) and the averages would count material twice."""
+    """Refuse inverted or collapsed cells: the old mesh would overlap itself (a computation
+    never carries on after an inverted cell) and the averages would count material twice."""
     for label, mesh in (("old_mesh", old_mesh), ("new_mesh", new_mesh)):
         area = mesh.cell_areas()
         if np.any(area <= 0.0):

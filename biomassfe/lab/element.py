@@ -1,8 +1,8 @@
 """Element lab: one material point under mixed stress/strain control.
 
 The same model object the solver uses (a :class:`constitutive.MaterialModel`) is driven through a
-homogeneous loading program, one point at a time (STYLE.md: "one model object, one element-test
-lab, no second copy of the physics").
+homogeneous loading program, one point at a time: the element lab holds no
+second copy of the physics.
 
 Frame and kinematics
 --------------------

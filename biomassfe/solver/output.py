@@ -97,7 +97,7 @@ class FieldWriter:
         dm.sync_geometry()
         mesh = dm.mesh
         V = dm.V
-        u = _function(V, "velocity")
+        u = compat.function(V, "velocity")
         vals = compat.function_values(u)
         vals[:] = 0.0
         vals[: 2 * dm.n_nodes] = solver.v.ravel()
@@ -112,7 +112,7 @@ class FieldWriter:
             full[solver.dolfinx_cell] = values
             fields[name] = full
         for name, values in fields.items():
-            f = _function(Q, name)
+            f = compat.function(Q, name)
             arr = compat.function_values(f)
             n = min(len(dofs), len(values))
             arr[dofs[:n]] = values[:n]
@@ -128,14 +128,6 @@ class FieldWriter:
             (folder / "index.json").write_text(json.dumps(
                 [{"file": n, "time_s": t} for n, t in self.written], indent=1))
         return folder / name
-
-
-def _function(V, name):
-    import dolfinx.fem
-
-    f = dolfinx.fem.Function(V)
-    f.name = name
-    return f
 
 
 @dataclass

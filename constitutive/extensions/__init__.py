@@ -1,7 +1,7 @@
 """Candidate mechanisms for the diagnosis: constitutive extensions of a base model.
 
 Each mechanism is a real constitutive extension with its own parameters, wrapping a base model
-(DESIGN.md, "The constitutive plugin contract"): the extended model meets the whole plugin
+(the plugin contract of :mod:`constitutive.base`): the extended model meets the whole plugin
 contract (``initial_state``, ``update`` with the Jaumann correction inside, vectorised,
 ``wave_speed``, ``state_variables``), so the solver and the element lab use it unchanged. Every
 mechanism has a parameter value at which it switches off, and there it reproduces the base

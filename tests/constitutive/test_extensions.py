@@ -183,7 +183,7 @@ def _hold_program(levels=(50e3,), hold=1e5, rows=40, control="stress"):
 
 def test_creep_oedometer_hold_follows_the_log_time_law(base):
     # Buisman/Mesri: under a constant oedometric stress eps = C_alpha/(1+e) log10(1 + t/t_ref):
-    # slope of strain vs log10 t over the last 3 decades within 10 % (issue 4); the base does
+    # slope of strain vs log10 t over the last 3 decades within 10 %; the base does
     # not creep; K0 stays (proportional-straining creep direction) within 1 %
     C, t_ref = 0.005, 10.0
     prog = _hold_program()

@@ -44,7 +44,7 @@ def test_h_i_has_minus_sign_of_the_alpha_term():
 
 @pytest.mark.parametrize("integrator, tol", [("adaptive", 0.005), ("euler", 0.005)])
 def test_isotropic_compression_from_loosest_state_follows_e_i(integrator, tol):
-    # Table 2.1: e_i = e_i0 exp(-(3p/h_s)^n); tolerance 0.5 % (issue's requirement), pine to 100 kPa
+    # Table 2.1: e_i = e_i0 exp(-(3p/h_s)^n); tolerance 0.5 %, pine to 100 kPa
     model = pine(integrator=integrator)
     prm = model.params
     p0 = 10.0

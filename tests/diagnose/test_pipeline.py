@@ -1,5 +1,5 @@
 """The whole diagnosis, small: one concealed creep case (the demo's small variant,
-``demos/diagnose_concealed.py``) and one control (issue 4).
+``demos/diagnose_concealed.py``) and one control.
 
 Truth: pine-as-ground (thesis sec. 2.3) with perturbed parameters (h_s x 1.3, n + 0.03,
 phi_c - 2 deg, alpha x 0.85), recorded through the element lab with 1 % noise on every measured

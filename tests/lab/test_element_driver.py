@@ -175,7 +175,7 @@ def test_replay_kfs_triaxial_drives_axial_strain_at_cell_pressure():
     radial = out.column("mean_stress_Pa") - out.column("deviator_stress_Pa") / 3
     np.testing.assert_allclose(radial[1:], rec.meta["cell_pressure_Pa"], rtol=1e-8)
     assert out.meta["model"] == "hypoplastic" and out.meta["e0"] == rec.e0
-    # README of reference/data/kfs-triaxial: forward Euler gives q/p = 1.335 at the end
+    # tests/data/kfs/README.md: forward Euler gives q/p = 1.335 at the end
     # (1.369 measured); our adaptive integration of the same set: within 0.5 % of 1.335
     ratio = out.column("deviator_stress_Pa")[-1] / out.column("mean_stress_Pa")[-1]
     assert ratio == pytest.approx(1.335, rel=5e-3)

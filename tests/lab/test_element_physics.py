@@ -18,7 +18,7 @@ def sand(**kw):
 
 @pytest.mark.parametrize("control", ["stress", "strain"])
 def test_isotropic_compression_from_loosest_state_stays_on_e_i(control):
-    # Table 2.1: e_i = e_i0 exp(-(3p/h_s)^n); tolerance 0.5 % (issue), pine, 10 Pa to 100 kPa
+    # Table 2.1: e_i = e_i0 exp(-(3p/h_s)^n); tolerance 0.5 %, pine, 10 Pa to 100 kPa
     model = pine()
     e_start = float(model.params.limit_void_ratios(10.0)[2])
     rec = run_program(model, P.isotropic(e0=e_start, to_pressure_Pa=100e3, control=control))

@@ -17,7 +17,7 @@ from biomassfe.recordings import (
 )
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-SHARED_KFS = Path(__file__).resolve().parents[3] / "shared" / "reference" / "data" / "kfs-triaxial"
+PACKAGED_KFS = Path(__file__).resolve().parents[2] / "biomassfe" / "data" / "kfs_triaxial"
 
 
 def test_round_trip_keeps_header_and_columns(tmp_path):
@@ -186,15 +186,12 @@ def test_good_files_read():
 
 
 def _kfs_files():
-    files = sorted((DATA / "kfs").glob("kfs_TMD*.csv"))
-    if SHARED_KFS.is_dir():
-        files += sorted(SHARED_KFS.glob("kfs_TMD*.csv"))
-    return files
+    return sorted((DATA / "kfs").glob("kfs_TMD*.csv")) + sorted(PACKAGED_KFS.glob("kfs_TMD*.csv"))
 
 
 @pytest.mark.parametrize("path", _kfs_files(), ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_kfs_triaxial_files_read(path):
-    # Wichtmann & Triantafyllidis (2016) via reference/data/kfs-triaxial; README: 2650 kg/m3
+    # Wichtmann & Triantafyllidis (2016); biomassfe/data/kfs_triaxial/README.md: 2650 kg/m3
     rec = read_recording(path)
     assert rec.test == "triaxial" and rec.n > 300
     assert rec.meta["particle_density_kg_m3"] == 2650.0
@@ -204,7 +201,5 @@ def test_kfs_triaxial_files_read(path):
     np.testing.assert_allclose(e, rec.column("void_ratio"), atol=2e-5)
 
 
-def test_shared_kfs_folder_complete():
-    if not SHARED_KFS.is_dir():
-        pytest.skip("reference/data/kfs-triaxial is not beside this clone")
-    assert len(list(SHARED_KFS.glob("kfs_TMD*.csv"))) == 25
+def test_packaged_kfs_folder_complete():
+    assert len(list(PACKAGED_KFS.glob("kfs_TMD*.csv"))) == 25

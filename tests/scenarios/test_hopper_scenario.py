@@ -3,7 +3,7 @@ scenarios and the run folder's contract.
 
 Source of the trends: thesis sec. 2.5.2 (q_m rises with W, about as W^1.5 in Eq. 4.5), sec.
 3.3.2 (a narrow outlet arches, a wide one flows), and mass conservation (discharged + left =
-charged; tolerance 0.5 % as the issue states, the solver books removed cells exactly).
+charged; tolerance 0.5 %, the solver books removed cells exactly).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The inclined plane and the axial intruder shear test: their scenario keys and the steady
-part of a ramp's velocity record. (The reduced runs with their physics trends come with the
-validation of these two experiments; see the inclined-plane issue.)"""
+part of a ramp's velocity record. (Reduced runs asserting their physics trends are not here
+yet: these two experiments are not validated against the thesis.)"""
 
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ the last fresh mesh, which a sharp front can force below 15 deg), in the mass te
 100 steps.
 
 * Remeshing: over the first 0.15 s (20+ remeshes) the mass transferred by the remeshes drifts
-  by less than 0.5 % (the issue's tolerance; no conserving correction applied) and the run
+  by less than 0.5 % (no conserving correction applied) and the run
   does not fail. Measured: 0.015 % over 30 remeshes; 0.66 % over 25 on one machine before the
   boundary simplification had its area budget (every chord cut area off the convex front).
 * Runout: Lube, Huppert, Sparks & Freundt (2005, Phys. Rev. E 72, 041301), two-dimensional

@@ -2,7 +2,7 @@
 
 * Fundamental mode of a fixed-free bar in uniaxial strain (lateral velocity held): the period
   is ``4 L / c`` with ``c = sqrt((K + 4G/3) / rho)`` (P-wave speed). Source: 1-D wave equation;
-  tolerance 2 % on ``c`` (the issue's), the discretisation error at 40 cells per length is
+  tolerance 2 % on ``c``; the discretisation error at 40 cells per length is
   ~1e-4.
 * Stability: the largest stable step of the central-difference scheme is ``2 / omega_max``,
   ``omega_max^2`` the largest eigenvalue of ``M^-1 K``, measured here by an eigen solver on the

@@ -3,7 +3,7 @@
 Gravity is tilted by theta against a horizontal rigid floor with friction angle phi_w. The
 block slides only when ``tan(theta) > tan(phi_w)``, and then its centre of mass accelerates at
 ``g (sin(theta) - cos(theta) tan(phi_w))``. Source: rigid-body statics/dynamics; tolerance 2 %
-(the issue's) on the acceleration fitted to the centre-of-mass path; a block that must stick
+on the acceleration fitted to the centre-of-mass path; a block that must stick
 moves less than 1 mm in 0.5 s (elastic deformation only).
 """
 

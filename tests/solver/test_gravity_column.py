@@ -3,7 +3,7 @@
 At rest the vertical stress at a material point is the weight of the material above it per
 unit area, ``sigma_yy = -rho_0 g d_0`` with ``d_0`` its initial depth and ``rho_0`` the initial
 bulk density (mass per area is conserved; the walls carry no shear). Source: statics; tolerance
-1 % of the base stress ``rho_0 g H`` in every cell (the issue's), for the stress in equilibrium
+1 % of the base stress ``rho_0 g H`` in every cell, for the stress in equilibrium
 with the nodal forces (``Solver.equilibrium_stress``), taken as its mean over the cell's
 anti-locking patch (where the patch pressure lives) for ``volumetric="patch"``. The base
 reaction must carry the weight.

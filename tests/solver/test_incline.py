@@ -8,7 +8,7 @@ Forterre & Pouliquen 2006)::
 
     v(y) = 2/3 (I*/d) sqrt(rho g cos(theta) / rho_p) (h^{3/2} - (h - y)^{3/2})
 
-Tolerance 5 % of the surface speed at every node (the issue's). The layer is a periodic strip
+Tolerance 5 % of the surface speed at every node. The layer is a periodic strip
 (left and right nodes paired) whose mesh is Lagrangian across the layer and fixed along it
 (``ale_fixed``), exact for a flow uniform along the slope. The mu(I) parameters are the pine
 set (Table 5.2); the elasticity E(p) is made 100 times stiffer because Bagnold's solution is

@@ -4,7 +4,7 @@ A cylinder of loose as-ground pine (thesis Table 2.3, ``e0 = 1.2`` from an isotr
 compressed by a rigid lid at a constant nominal strain rate inside a frictionless ring; the
 field stays homogeneous, so every cell follows the same path as one material point of
 ``biomassfe.lab`` driven by the same program (``radial strain zero, axial strain at 1/s``).
-Tolerance: 1 % (the issue's) on the axial stress (lid force over the lid area) once it exceeds
+Tolerance: 1 % on the axial stress (lid force over the lid area) once it exceeds
 20 times the initial pressure (the first millisecond carries the start-up wave), and on the
 final radial stress and void ratio.
 """

@@ -4,7 +4,7 @@ A smooth rigid footing of width B = 2b is pushed into a weightless half-space of
 strength c; the limit pressure is ``(2 + pi) c`` (Prandtl 1920; e.g. Chen, Limit Analysis and
 Soil Plasticity, 1975). Plastic flow is isochoric, so plain linear triangles lock and
 overestimate the limit; the patch (the solver's default) and nodal mean dilatations must not.
-Tolerance: 5 % (the issue's) on the pressure at a footing settlement of 10-12 % of b; the plain
+Tolerance: 5 % on the pressure at a footing settlement of 10-12 % of b; the plain
 element must be off by more than 10 %. Half of the problem is modelled (symmetry at x = 0);
 the footing is a prescribed vertical velocity on its nodes (horizontal motion free: smooth).
 """

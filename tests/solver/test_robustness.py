@@ -1,7 +1,7 @@
 """Robustness: failures stop the run with a located message after writing the last good state;
 a checkpoint restarts the run where it stopped; XDMF/CSV output is written.
 
-(Source: the issue's robustness and output requirements; tolerances are round-off for the
+(Source: the solver's robustness and output requirements; tolerances are round-off for the
 restart, which is rebuilt from the saved arrays only.)
 """
 
