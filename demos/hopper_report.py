@@ -348,14 +348,21 @@ def mfi_chart(out, figs):
 
 
 def wcr_chart(out, figs):
-    pts = []
+    pts = {}
     for d in sorted(out.glob("wcr_chart_mu*")):
         s = _wcr(out, d.name)
         if s is None:
             continue
         mu = float(d.name.split("_mu")[1].split("_")[0])
         pw = float(d.name.split("_phiw")[1])
-        pts.append((mu, pw, s["w_cr_m"]))
+        pts[(mu, pw)] = s["w_cr_m"]
+    # the searches of section 4 are the chart's points at phi_w = 8.5 deg (the same scenario,
+    # to +-0.5 mm instead of +-1 mm): used where the chart has no search of its own there
+    for name, mu in (("wcr_24.4", 24.4), ("wcr_30", 30.0), ("wcr_36", 36.0)):
+        s = _wcr(out, name)
+        if s is not None and (mu, 8.5) not in pts:
+            pts[(mu, 8.5)] = s["w_cr_m"]
+    pts = [(m, w, c) for (m, w), c in sorted(pts.items())]
     if len(pts) < 3:
         return None if not pts else {"points": pts}
     from biomassfe.scenarios import plots
