@@ -41,8 +41,10 @@ STUDIES = {
     "wcr_24.4_h20": ("wcr", "arching_hopper.toml", ["hopper.cell_size=0.02"]),
     "wcr_24.4_h10": ("wcr", "arching_hopper.toml", ["hopper.cell_size=0.01"]),
 }
-#: the W_cr design chart (thesis Fig. 4.5b): a search per (mu, phi_w)
-WCR_CHART = [(mu, pw) for mu in (24.4, 36.0, 45.0) for pw in (8.5, 20.0, 30.0)]
+#: the W_cr design chart (thesis Fig. 4.5b): a search per (mu, phi_w); at phi_w = 8.5 deg
+#: the report takes wcr_24.4 and wcr_36 instead of repeating them
+WCR_CHART = [(mu, pw) for mu in (24.4, 36.0, 45.0) for pw in (8.5, 20.0, 30.0)
+             if not (pw == 8.5 and mu in (24.4, 36.0))]
 for _mu, _pw in WCR_CHART:
     # the chart's searches to +-1 mm (the thesis's Fig. 4.5b is a contour map)
     STUDIES[f"wcr_chart_mu{_mu:g}_phiw{_pw:g}"] = (
