@@ -8,7 +8,7 @@ figures and writes ``numbers.json`` with every figure quoted in the write-up::
     .venv/bin/python demos/hopper_studies.py --out runs/studies --only outlet_width,mesh
     .venv/bin/python demos/hopper_studies.py --out runs/studies --report-only --docs docs/img
 
-On two cores the whole set takes about an hour and a half.
+On two cores the whole set takes about two and a half hours (the W_cr chart half of it).
 """
 
 from __future__ import annotations
