@@ -379,15 +379,21 @@ def wcr_chart(out, figs):
 def throughput(out, figs):
     from biomassfe.scenarios.design import fit_throughput
 
-    pts = []
+    # Eq. 4.2 is a law of flowing discharge: arched runs are left out (and listed); a run that
+    # two sweeps share (the same mu, W, phi_c) counts once
+    pts, arched, seen = [], [], set()
     for name in ("throughput", "friction_angle", "outlet_width"):
         for c in _ok(_cases(out / name)):
             sc = c["_scenario"]
             mat = sc["material"]
-            pts.append({"W": sc["hopper"]["outlet_width"], "L": sc["hopper"]["axial_length"],
-                        "mu_deg": sc["hopper"]["half_angle_deg"],
-                        "phi_c_deg": mat.get("phi_c", 47.3), "rho_p": 430.0,
-                        "d50": mat.get("d50", 1e-3), "q": c["q_m_kg_s"]})
+            p = {"W": sc["hopper"]["outlet_width"], "L": sc["hopper"]["axial_length"],
+                 "mu_deg": sc["hopper"]["half_angle_deg"], "phi_c_deg": mat.get("phi_c", 47.3),
+                 "rho_p": 430.0, "d50": mat.get("d50", 1e-3), "q": c["q_m_kg_s"]}
+            key = (p["mu_deg"], p["W"], p["phi_c_deg"])
+            if key in seen:
+                continue
+            seen.add(key)
+            (arched if c.get("arching") else pts).append(p)
     if len(pts) < 4:
         return None
     free = ["a"]
@@ -420,7 +426,8 @@ def throughput(out, figs):
             "a_stderr": fit.a_stderr, "b_stderr": fit.b_stderr, "c_stderr": fit.c_stderr,
             "rmse_kg_s": fit.rmse, "mape_percent": fit.mape, "r2": fit.r2,
             "eq_4_5_mape_percent": thesis.mape, "eq_4_5_rmse_kg_s": thesis.rmse,
-            "points": pts, "_figures": [_save(fig, figs / "throughput_fit.png")]}
+            "points": pts, "arched_left_out": arched,
+            "_figures": [_save(fig, figs / "throughput_fit.png")]}
 
 
 def _throughput_at(W, args, **coef):

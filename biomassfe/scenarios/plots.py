@@ -305,7 +305,8 @@ def plot_chart(
     ``values`` with the iso-line ``level`` (e.g. MFI = 0.3) and the simulated points marked.
 
     Either a regular grid (x (n_x,), y (n_y,), values (n_y, n_x)) or scattered points (x, y,
-    values all (n,), triangulated; at least 3 points not on one line). NaN values are left out.
+    values all (n,), triangulated; at least 3 points; points all on one line are drawn coloured
+    by value, without contours). NaN values are left out.
     Labels should carry units, e.g. "wall friction angle $\\phi_w$ [deg]"."""
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -324,12 +325,21 @@ def plot_chart(
         ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(v)
         if ok.sum() < 3:
             raise ValueError(f"a scattered chart needs at least 3 finite points; got {ok.sum()}")
-        cf = ax.tricontourf(x[ok], y[ok], v[ok], levels=14, cmap="viridis")
-        if level is not None and v[ok].min() < level < v[ok].max():
-            cs = ax.tricontour(x[ok], y[ok], v[ok], levels=[level], colors="red",
-                               linewidths=2.0)
-            ax.clabel(cs, fmt=f"{level:g}", fontsize=8)
         px, py = x[ok], y[ok]
+        spread = np.column_stack([px - px.mean(), py - py.mean()])
+        s_min = np.linalg.svd(spread, compute_uv=False)[-1]
+        if s_min <= 1e-9 * max(float(np.abs(spread).max()), 1e-300):
+            # the points lie on one line: nothing to contour; the points coloured by value
+            cf = ax.scatter(px, py, c=v[ok], s=120, cmap="viridis", edgecolors="k", zorder=3)
+            for xi, yi, vi in zip(px, py, v[ok], strict=True):
+                ax.annotate(f"{vi:.3g}", (xi, yi), textcoords="offset points", xytext=(8, 6),
+                            fontsize=8)
+        else:
+            cf = ax.tricontourf(px, py, v[ok], levels=14, cmap="viridis")
+            if level is not None and v[ok].min() < level < v[ok].max():
+                cs = ax.tricontour(px, py, v[ok], levels=[level], colors="red",
+                                   linewidths=2.0)
+                ax.clabel(cs, fmt=f"{level:g}", fontsize=8)
     else:
         raise ValueError(f"values must be (n_y, n_x) = {(y.size, x.size)} for a grid, or match "
                          f"x and y for scattered points; got {v.shape}")

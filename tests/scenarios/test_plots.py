@@ -87,6 +87,19 @@ def test_plot_chart(tmp_path, gridded):
     assert png_size(out) == SIZE
 
 
+def test_plot_chart_of_points_on_one_line(tmp_path):
+    """Searches at one wall friction only (three half angles): no contour to draw, the points
+    coloured by value; a chart of two points is refused."""
+    mu = np.array([24.4, 30.0, 36.0])
+    out = P.plot_chart(np.full(3, 8.5), mu, np.array([20.4, 20.8, 33.4]),
+                       tmp_path / "line.png", xlabel="phi_w [deg]", ylabel="mu [deg]",
+                       cbar_label="W_cr [mm]")
+    assert png_size(out) == SIZE
+    with pytest.raises(ValueError, match="at least 3 finite points"):
+        P.plot_chart(np.full(2, 8.5), mu[:2], np.array([20.4, 20.8]), tmp_path / "two.png",
+                     xlabel="x", ylabel="y", cbar_label="v")
+
+
 def test_plot_series(tmp_path):
     x = np.array([0.095, 0.3, 0.5, 0.8])
     out = P.plot_series(x, {"q_m": [3.0, 2.6, 2.8, 3.2], "q_m^s": [2.7, 2.0, 1.9, 1.8]},
