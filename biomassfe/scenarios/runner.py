@@ -293,13 +293,15 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
         if fields is not None:
             fields.write(solver)
     except SolverError as exc:
-        summary = _failed(sc, exp, solver, out, "failed", str(exc), exc, wall0)
+        summary = _failed(sc, exp, solver, out, "failed", str(exc), exc, wall0,
+                          recoveries=recoveries)
         if rank0:
             _hint(out, sc, say, failed=True)
         raise RunFailed(str(exc), summary) from exc
     except KeyboardInterrupt:
         # the step that was interrupted may be half done: keep the last checkpoint as it is
-        _failed(sc, exp, solver, out, "interrupted", "interrupted (Ctrl-C)", None, wall0)
+        _failed(sc, exp, solver, out, "interrupted", "interrupted (Ctrl-C)", None, wall0,
+                recoveries=recoveries)
         if rank0:
             _hint(out, sc, say, failed=False)
         raise
@@ -391,7 +393,8 @@ def _render(exp, out: Path, sc: Scenario, solver, say) -> None:
                                 mirror_x=mirror, walls=walls)
 
 
-def _failed(sc, exp, solver, out: Path, status: str, message: str, exc, wall0) -> dict:
+def _failed(sc, exp, solver, out: Path, status: str, message: str, exc, wall0, *,
+            recoveries=()) -> dict:
     summary = {"status": status, "scenario": sc.name, "kind": sc.kind, "error": message,
                "step": getattr(exc, "step", solver.step),
                "time_s": getattr(exc, "time", solver.t),
@@ -399,7 +402,9 @@ def _failed(sc, exp, solver, out: Path, status: str, message: str, exc, wall0) -
                "last_good_state": getattr(exc, "snapshot", None),
                "checkpoint": str(out / "checkpoint.npz") if (out / "checkpoint.npz").exists()
                else None,
-               "wall_s": time.perf_counter() - wall0}
+               "wall_s": time.perf_counter() - wall0,
+               # the failures recovered from before this one (run.max_recoveries)
+               "recoveries": list(recoveries)}
     summary = _finite(summary)
     if solver.comm.rank == 0:
         write_json(out / "summary.json", summary)

@@ -261,6 +261,27 @@ def test_a_numerical_failure_is_recovered_from_the_last_good_state(tmp_path, mon
                          COARSE + ["run.discharge_time=0.5", "run.max_recoveries=0"])
     with pytest.raises(RunFailed, match="injected"):
         run(strict, tmp_path / "s", progress=False, quiet=True)
+    failed = json.loads((tmp_path / "s" / "summary.json").read_text())
+    assert failed["status"] == "failed" and failed["recoveries"] == []
+
+    # one recovery allowed and the failure comes back after it: the failed run's summary
+    # lists the recovery it made before giving up
+    def failing_always(self, damping=0.0):
+        if getattr(self, "stage_name", "") == "discharge":
+            count["n"] += 1
+            if count["n"] >= 1500 and (count["n"] - 1500) % 300 == 0:
+                raise self._error("cell 3 inverted (injected)", where=[0.0, 0.1], cause="test")
+        return original(self, damping)
+
+    monkeypatch.setattr(Solver, "advance", failing_always)
+    count["n"] = 0
+    once = config.load(DEMOS / "pilot_hopper.toml",
+                       COARSE + ["run.discharge_time=0.5", "run.max_recoveries=1"])
+    with pytest.raises(RunFailed, match="injected"):
+        run(once, tmp_path / "o", progress=False, quiet=True)
+    failed = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert failed["status"] == "failed" and len(failed["recoveries"]) == 1
+    assert "injected" in failed["recoveries"][0]["error"]
 
 
 def test_a_flat_silo_runs_down_to_a_residual_heap(tmp_path):
