@@ -31,3 +31,21 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.mpi)
         if size < 2 and item.get_closest_marker("mpi") is not None:
             item.add_marker(skip)
+
+
+def _numbers(v):
+    """Every number in a JSON-like value, recursively."""
+    if isinstance(v, dict):
+        for x in v.values():
+            yield from _numbers(x)
+    elif isinstance(v, (list, tuple)):
+        for x in v:
+            yield from _numbers(x)
+    elif isinstance(v, (int, float)) and not isinstance(v, bool):
+        yield v
+
+
+@pytest.fixture
+def json_numbers():
+    """A function yielding every number in a JSON-like value (outputs checked for sentinels)."""
+    return _numbers

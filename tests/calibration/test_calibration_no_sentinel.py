@@ -30,17 +30,6 @@ H_S = KFS.params.h_s
 START = dataclasses.replace(KFS.params, h_s=0.6 * H_S)
 
 
-def numbers(v):
-    """Every number in a JSON-like value, recursively."""
-    if isinstance(v, dict):
-        for x in v.values():
-            yield from numbers(x)
-    elif isinstance(v, (list, tuple)):
-        for x in v:
-            yield from numbers(x)
-    elif isinstance(v, (int, float)) and not isinstance(v, bool):
-        yield v
-
 
 def failing_where(monkeypatch, fails):
     """The lab's simulate raises ConvergenceError where ``fails(model)`` (replays only)."""
@@ -60,7 +49,7 @@ def rec():
     return oedometer_recording(KFS)
 
 
-def test_failed_trial_points_are_not_reported_as_misfits(rec, monkeypatch):
+def test_failed_trial_points_are_not_reported_as_misfits(rec, monkeypatch, json_numbers):
     # trial points beyond 1.3 x the published h_s fail; the start and the optimum replay
     failing_where(monkeypatch, lambda m: m.params.h_s > 1.3 * H_S)
     res = fit_parameters("hypoplastic", [rec], START, free=["h_s"], max_rows=30, multistart=3,
@@ -73,13 +62,13 @@ def test_failed_trial_points_are_not_reported_as_misfits(rec, monkeypatch):
     assert res.failures == [None] and res.failures_start == [None]
     assert 0 < res.rmse < res.rmse_start < 1.0
     summary = json.loads(json.dumps(res.summary()))
-    assert PENALTY not in list(numbers(summary))
+    assert PENALTY not in list(json_numbers(summary))
     assert PENALTY not in [h["rmse"] for h in res.history]
     assert all(s.get("cost") is None for s in res.starts if "failed" in s)
 
 
 def test_fitted_parameters_that_fail_to_replay_keep_the_start(rec, tmp_path, monkeypatch,
-                                                               capsys):
+                                                               capsys, json_numbers):
     # every model but the start replays the 30 fitting rows; on the full recording only the
     # start replays: the fitted h_s cannot be reported, the start is kept
     path = tmp_path / "oed.csv"
@@ -105,11 +94,11 @@ def test_fitted_parameters_that_fail_to_replay_keep_the_start(rec, tmp_path, mon
     assert "cannot replay every recording" in summary["message"] and "oed.csv" in summary["message"]
     assert summary["failed"] == [None] and summary["rmse"] == summary["rmse_start"]
     assert summary["rmse"] is not None and math.isfinite(summary["rmse"])
-    assert PENALTY not in list(numbers(summary))
+    assert PENALTY not in list(json_numbers(summary))
     assert "start parameters are returned" in printed
 
 
-def test_a_recording_that_fails_has_no_rmse(rec, monkeypatch):
+def test_a_recording_that_fails_has_no_rmse(rec, monkeypatch, json_numbers):
     failing_where(monkeypatch, lambda m: True)
     why: list = []
     total, per = rmse(KFS, [rec, rec], failures=why)
@@ -120,8 +109,8 @@ def test_a_recording_that_fails_has_no_rmse(rec, monkeypatch):
     assert res.kept_start and res.rmse is None and res.rmse_per_recording == [None]
     assert res.rmse_per_column == [None] and res.residuals == [None]
     assert "singular Jacobian" in res.failures[0] and "singular Jacobian" in res.message
-    assert PENALTY not in list(numbers(json.loads(json.dumps(res.summary()))))
+    assert PENALTY not in list(json_numbers(json.loads(json.dumps(res.summary()))))
     scal = fit_scalar("hypoplastic", [rec], START, "beta", (0.5, 2.0), max_rows=20, n_scan=3)
     assert scal.rmse is None and "singular Jacobian" in scal.failed
     assert scal.value == START.beta
-    assert PENALTY not in list(numbers(scal.as_dict()))
+    assert PENALTY not in list(json_numbers(scal.as_dict()))

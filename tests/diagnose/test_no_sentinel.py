@@ -34,16 +34,6 @@ SETTINGS = dict(base_budget=4, base_multistart=1, base_keep=1, screen_budget=2, 
                 refit_budget=8, heldout_budget=4, time_budget_s=20.0)
 
 
-def numbers(v):
-    if isinstance(v, dict):
-        for x in v.values():
-            yield from numbers(x)
-    elif isinstance(v, (list, tuple)):
-        for x in v:
-            yield from numbers(x)
-    elif isinstance(v, (int, float)) and not isinstance(v, bool):
-        yield v
-
 
 @pytest.fixture(scope="module")
 def path(tmp_path_factory):
@@ -76,7 +66,8 @@ def test_unpatched_case_accepts_cohesion(path):
     assert d.accepted.heldout["gain"] > 0.25 and d.accepted.failed is None
 
 
-def test_candidate_whose_replays_fail_is_failed_and_never_accepted(path, tmp_path, monkeypatch):
+def test_candidate_whose_replays_fail_is_failed_and_never_accepted(path, tmp_path, monkeypatch,
+                                                                  json_numbers):
     _cohesion_fails(monkeypatch)
     d = _run(path)
     coh = [c for c in d.candidates if c.name == "cohesion"]
@@ -90,12 +81,12 @@ def test_candidate_whose_replays_fail_is_failed_and_never_accepted(path, tmp_pat
     assert out["failed"] == c.failed and out["rmse"] is None and out["delta_bic"] is None
     files = write_report(d, tmp_path / "report")
     js = json.loads(Path(files["json"]).read_text())
-    assert PENALTY not in list(numbers(js))
+    assert PENALTY not in list(json_numbers(js))
     assert [x["failed"] for x in js["candidates"] if x["name"] == "cohesion"] == [c.failed]
     assert c.failed in Path(files["report"]).read_text()
 
 
-def test_heldout_fold_with_a_failed_replay_is_failed(path, monkeypatch):
+def test_heldout_fold_with_a_failed_replay_is_failed(path, monkeypatch, json_numbers):
     inside = {"on": False}
     real_heldout = pipeline._heldout
 
@@ -116,5 +107,5 @@ def test_heldout_fold_with_a_failed_replay_is_failed(path, monkeypatch):
     assert c.failed.startswith("held-out check") and not c.accepted
     assert d.accepted is None and d.verdict == "unexplained", d.summary
     js = json.loads(json.dumps(d.as_dict()))
-    assert PENALTY not in list(numbers(js))
+    assert PENALTY not in list(json_numbers(js))
     assert "held-out check failed" in d.summary
