@@ -276,6 +276,9 @@ class Program:
             overrides ``p0``/``K0``).
         frame, frame_spin: rotation ``R`` and spin ``Omega`` of the control frame.
         name: a short label.
+        denoised: a replay's program only: ``(column, stage number or None,
+            DenoisedPath)`` for every driving channel it denoised
+            (:mod:`biomassfe.lab.denoise`).
     """
 
     test: str
@@ -291,6 +294,7 @@ class Program:
     frame_spin: np.ndarray | None = None
     name: str = ""
     stage_controls: tuple[str, ...] = ()
+    denoised: tuple = ()
 
     def __post_init__(self):
         if not (math.isfinite(self.e0) and self.e0 > 0):
@@ -978,11 +982,16 @@ def noise_level(values, times=None) -> float:
     return 1.4826 * mad / gain
 
 
-def seating(recording: Recording, p_min: float = P0_DEFAULT) -> Seating:
+def seating(recording: Recording, p_min: float = P0_DEFAULT, *, denoise: bool = True
+            ) -> Seating:
     """The seating of ``recording`` (see :class:`Seating` and :func:`replay`).
 
     In a staged recording the noise is that of the stages driven by the stress, and the floor
     holds in them (the first stage's rows below it are the seating when that stage is one).
+    With ``denoise`` the rows below the floor are those of the driven stress's denoised path
+    (:mod:`biomassfe.lab.denoise`), the path a replay follows: the first noisy reading above
+    the floor can lie well below it on the loading path, and a replay started there would
+    start too loose for its stress.
     """
     stages = recording.control_stages()
     seated = [st for st in stages if (recording.test, st.control.driven) in _SEATED]
@@ -1002,6 +1011,13 @@ def seating(recording: Recording, p_min: float = P0_DEFAULT) -> Seating:
         floor = max(float(p_min), given)
     else:
         floor = max(float(p_min), SEATING_NOISE_FACTOR * noise)
+    if denoise:
+        from biomassfe.lab.denoise import denoise_path
+
+        v = v.copy()
+        for lo, hi, inner in _stage_runs(stages, seated):
+            v[lo:hi] = denoise_path(v[lo:hi], None if t is None else np.asarray(t)[lo:hi],
+                                    inner).values
     above = np.flatnonzero(v >= floor * (1.0 - 1e-6))  # a floor written to 10 digits
     if len(stages) > 1:
         low = v < floor * (1.0 - 1e-6)
@@ -1019,6 +1035,24 @@ def seating(recording: Recording, p_min: float = P0_DEFAULT) -> Seating:
     k = int(above[0])
     clamped = tuple(int(i) for i in np.flatnonzero(v[k:] < floor * (1.0 - 1e-6)) + k)
     return Seating(col, floor, noise, k, clamped)
+
+
+def _stage_runs(stages, chosen) -> list[tuple[int, int, tuple[int, ...]]]:
+    """``(first row, end row, stage starts inside)`` of each run of consecutive stages of
+    ``chosen``."""
+    out = []
+    run: list = []
+    for st in stages:
+        if any(st is c for c in chosen):
+            run.append(st)
+            continue
+        if run:
+            out.append(run)
+        run = []
+    if run:
+        out.append(run)
+    return [(r[0].start, r[-1].stop, tuple(st.start - r[0].start for st in r[1:]))
+            for r in out]
 
 
 def replay_start(recording: Recording, p_min: float = P0_DEFAULT) -> tuple[int, float, float]:
@@ -1045,10 +1079,13 @@ def without_seating(recording: Recording, seat: Seating | None = None) -> Record
     cols = {name: np.asarray(v)[k:].copy() for name, v in recording.columns.items()}
     e0 = recording.e0
     vol = _VOLUMETRIC.get(recording.test)
-    if "void_ratio" in recording.columns:
-        e_k = float(recording.columns["void_ratio"][k])
-    elif vol in recording.columns:
-        e_k = e0 - (1.0 + e0) * float(recording.columns[vol][k])
+    kept = recording.copy(columns=cols, path=recording.path)
+    if vol in recording.columns:
+        # from the strain, as the replay's strain offset is (replay_program): the void ratio
+        # and the strains of the replay then agree as e0 - (1 + e0) eps_v
+        e_k = e0 - (1.0 + e0) * _start_value(kept, vol)
+    elif "void_ratio" in recording.columns:
+        e_k = _start_value(kept, "void_ratio")
     else:
         e_k = e0
     out = recording.copy(columns=cols, path=recording.path)
@@ -1060,19 +1097,24 @@ def without_seating(recording: Recording, seat: Seating | None = None) -> Record
 
 def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
                    p_min: float = P0_DEFAULT,
-                   max_step: tuple[float, float] | None = None) -> tuple[Program, dict]:
+                   max_step: tuple[float, float] | None = None,
+                   denoise: bool = True) -> tuple[Program, dict]:
     """The program that reproduces ``recording``'s loading (see :func:`replay`).
 
     ``recording`` must start at or above its seating floor (:func:`without_seating`); driven
     stress targets of later rows below the floor are raised to it. A staged recording gives
     one program stage per recording stage, each under its own control. ``max_step``: the
     (nominal strain, relative stress) step limits of the automatic substeps (default
-    :data:`AUTO_STRAIN_STEP`, :data:`AUTO_STRESS_STEP`). Returns the program and the strain
+    :data:`AUTO_STRAIN_STEP`, :data:`AUTO_STRESS_STEP`). ``denoise``: drive the model with the
+    denoised paths of the driving channels (:mod:`biomassfe.lab.denoise`), stage by stage;
+    ``Program.denoised`` says which were denoised and how. Returns the program and the strain
     offsets of the first row.
     """
     rec = recording
-    seat = seating(rec, p_min)
-    if seat.rows:
+    seat = seating(rec, p_min, denoise=denoise)
+    # a recording without_seating() made may start a little below the floor on another path
+    # (raw readings, or the denoised path of the rows kept): its targets are raised to it
+    if seat.rows and "seating_rows" not in rec.meta:
         raise ProgramError(f"the first {seat.rows} row(s) of {rec.path or 'the recording'} are "
                            f"below the seating floor {seat.floor_Pa:g} Pa of {seat.column}; "
                            "replay without_seating(recording)")
@@ -1088,21 +1130,38 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
     parts = rec.control_stages()
     offsets: dict = {}
     targets = []
-    for part in parts:
+    notes: list = []
+    t = rec.columns.get("time_s")
+    times = np.asarray(t, dtype=float) if t is not None else np.arange(n, dtype=float)
+    runs = _driven_runs(rec, parts, seat.floor_Pa) if denoise else {}
+    raised: dict = {}
+    floored: set = set()
+    for i, part in enumerate(parts):
         # a 'constant' constraint without its header key holds the stage-start row's value
+        smooth = _Smoother(None if t is None else times, runs, i, notes, raised)
         kinds, table, spin, start = _replay_targets(rec, part.control, seat.floor_Pa,
-                                                    max(part.start - 1, 0), offsets)
+                                                    max(part.start - 1, 0), offsets, smooth)
+        if seat.column is not None:
+            # rows of this stage whose driven stress was raised to a floor
+            floored.update(r for r in raised.get(seat.column, ()) if part.start <= r
+                           < part.stop and r > 0)
+            raised.clear()
         targets.append((kinds, table))
         if part is parts[0]:
             sa0, sr0, tau0 = start
+    if float(rec.meta.get("seating_rows", 0.0) or 0.0) > 0:
+        # a recording without its seating rows: its strains are still measured from the
+        # seating's first row, and the replay's response strains start from the kept first
+        # row's (the intercept of the first rows, so that one noisy value does not shift all)
+        for name in _STRAIN_COLUMNS:
+            if name in rec.columns and name not in offsets:
+                offsets[name] = _start_value(rec, name)
     if sa0 is None or sr0 is None or (sa0 + 2.0 * sr0) / 3.0 < p_min:
         sa0 = sr0 = p_min if sa0 is None or sa0 < p_min else sa0
         if (sa0 + 2 * sr0) / 3 < p_min:
             sa0 = sr0 = p_min
     s0 = -np.diag([sa0, sr0, sr0])
     s0[0, 1] = s0[1, 0] = -tau0
-    t = rec.columns.get("time_s")
-    times = np.asarray(t, dtype=float) if t is not None else np.arange(n, dtype=float)
     stages = []
     for part, (kinds, table) in zip(parts, targets, strict=True):
         # rows a .. b-1, reached from row a-1 (the previous stage's end, or the start)
@@ -1124,19 +1183,143 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
         name = "replay" if part.number is None else f"replay stage {part.number}"
         stages.append(Stage(T, ctrl, fr, subs, spin, None, True, False, table[a:b], name))
     prog = Program(test=rec.test, stages=tuple(stages), e0=rec.e0, control=rec.control,
-                   columns=tuple(rec.columns), initial_stress=s0, name="replay")
+                   columns=tuple(rec.columns), initial_stress=s0, name="replay",
+                   denoised=tuple(notes), meta={"floor_rows": float(len(floored))})
     return prog, offsets
 
 
-def _replay_targets(rec: Recording, ctl, floor_Pa: float, first: int, offsets: dict):
+_STRAIN_COLUMNS = ("axial_strain", "volumetric_strain", "shear_strain")
+
+
+def _start_value(rec: Recording, name: str, rows: int | None = None) -> float:
+    """The value of column ``name`` at the first row, from the parabola through the first
+    ``rows`` rows (default: a twentieth of the recording, 5 to 40; the line through them
+    where there are fewer than 6), so that the noise of one row does not set it."""
+    if rows is None:
+        rows = int(np.clip(rec.n // 20, 8, 40))
+    v = np.asarray(rec.columns[name], dtype=float)[:rows]
+    if v.size < 3:
+        return float(v[0])
+    t = rec.columns.get("time_s")
+    x = (np.asarray(t, dtype=float)[:rows] if t is not None else np.arange(v.size, dtype=float))
+    x = (x - x[0]) / max(float(x[-1] - x[0]), 1e-300)
+    A = np.vstack([np.ones(v.size), x] + ([x * x] if v.size >= 6 else [])).T
+    coef, *_ = np.linalg.lstsq(A, v, rcond=None)
+    return float(coef[0])
+
+
+def _driven_runs(rec: Recording, parts, floor_Pa: float) -> dict:
+    """Where each driving channel is denoised: ``(name, part index) -> (first row, end row,
+    stage starts inside, label)`` for every run of consecutive stages driven by the channel
+    (a load-controlled hold, loop and cycles are one run with a corner at each stage change,
+    so that short stages share the noise estimate of the run)."""
+    asked = []
+    for part in parts:
+        names: list = []
+
+        def note(name, values, names=names):
+            names.append(name)
+            return np.asarray(values, dtype=float)
+
+        _replay_targets(rec, part.control, floor_Pa, max(part.start - 1, 0), {}, note)
+        asked.append(set(names))
+    runs: dict = {}
+    for name in set().union(*asked):
+        i = 0
+        while i < len(parts):
+            if name not in asked[i]:
+                i += 1
+                continue
+            j = i
+            while j + 1 < len(parts) and name in asked[j + 1]:
+                j += 1
+            lo, hi = parts[i].start, parts[j].stop
+            inner = tuple(parts[k].start - lo for k in range(i + 1, j + 1))
+            nums = [parts[k].number for k in (i, j)]
+            label = None if nums[0] is None else (
+                f"{nums[0]}" if i == j else f"{nums[0]}-{nums[1]}")
+            for k in range(i, j + 1):
+                runs[(name, k)] = (lo, hi, inner, label)
+            i = j + 1
+    return runs
+
+
+#: rows the noise of a measured start value is estimated from
+START_NOISE_ROWS = 40
+
+
+def _measured_start(rec: Recording, name: str) -> float | None:
+    """The start value of a measured (response) column: its first value, or None (not known:
+    zero load) where that is within three noise deviations (of the first
+    :data:`START_NOISE_ROWS` rows) of zero.
+
+    A stress reads noise around zero at the start of a test from zero load (the shear stress
+    of a consolidation, the stresses of a strain-driven oedometer): a model started from that
+    noise (a shear stress of a few pascals at a few hundred pascals of normal stress, an
+    axial stress of 700 Pa where it was 10 Pa) starts in a state the material never was in,
+    and remembers it.
+    """
+    v = np.asarray(rec.columns[name], dtype=float)
+    t = rec.columns.get("time_s")
+    x = np.asarray(t, dtype=float) if t is not None else np.arange(v.size, dtype=float)
+    noise = noise_level(v[:START_NOISE_ROWS], x[:START_NOISE_ROWS])
+    return None if abs(float(v[0])) <= 3.0 * noise else float(v[0])
+
+
+class _Smoother:
+    """The denoised path of a driving channel over its run of stages (:func:`_driven_runs`,
+    :func:`replay_program`); the other rows keep the recorded values."""
+
+    def __init__(self, times, runs: dict, part: int, notes: list, raised: dict):
+        self.times, self.runs, self.part, self.notes = times, runs, part, notes
+        self.applied: set = set()  # channels denoised in this stage
+        self.raised = raised  # channel -> rows whose target was raised to a floor
+
+    def __call__(self, name: str, values) -> np.ndarray:
+        v = np.array(values, dtype=float)
+        run = self.runs.get((name, self.part))
+        if run is None:
+            return v
+        from biomassfe.lab.denoise import denoise_path
+
+        lo, hi, inner, label = run
+        d = denoise_path(v[lo:hi], None if self.times is None else self.times[lo:hi], inner)
+        if d.applied:
+            v[lo:hi] = d.values
+            self.applied.add(name)
+            if not any(n[0] == name and n[1] == label for n in self.notes):
+                self.notes.append((name, label, d))
+        return v
+
+
+def _floored(smooth, name: str, values, floor_Pa: float) -> np.ndarray:
+    """A driven stress at or above its floor: the seating floor where it is driven as
+    recorded; ``P0_DEFAULT`` where its denoised path is followed (the noise no longer drives
+    it towards zero, and the model unloads along the path down to where it has stiffness)."""
+    v = smooth(name, values)
+    floor = P0_DEFAULT if name in getattr(smooth, "applied", ()) else floor_Pa
+    floor = min(floor, floor_Pa)
+    low = v < floor * (1.0 - 1e-6)
+    if hasattr(smooth, "raised"):
+        smooth.raised[name] = smooth.raised.get(name, set()) | set(
+            np.flatnonzero(low).tolist())
+    return np.maximum(v, floor)
+
+
+def _replay_targets(rec: Recording, ctl, floor_Pa: float, first: int, offsets: dict,
+                    smooth=None):
     """Targets of every row of ``rec`` under the control ``ctl`` (:func:`replay_program`).
 
     Returns ``(kinds, table, spin, (sa0, sr0, tau0))``: the control kind of each component,
     the ``(n, 6)`` targets (nominal strain from row 0, or stress, tension positive), the
     shear spin and the start stresses of row 0 (compression positive; None where unknown).
     ``first`` is the row whose value a ``constant`` constraint without its header key holds;
-    the strain offsets of row 0 are added to ``offsets``.
+    the strain offsets of row 0 are added to ``offsets``. ``smooth(name, values)`` gives the
+    path a recorded driving channel is replayed along (default: as recorded).
     """
+    if smooth is None:
+        def smooth(name, values):
+            return np.asarray(values, dtype=float)
     test = rec.test
     n = rec.n
     meta = rec.meta
@@ -1148,7 +1331,7 @@ def _replay_targets(rec: Recording, ctl, floor_Pa: float, first: int, offsets: d
     spin = None
 
     def nominal(name):
-        v = rec.column(name)
+        v = smooth(name, rec.column(name))
         offsets[name] = float(v[0])
         return (1.0 - v) / (1.0 - v[0]) - 1.0
 
@@ -1159,67 +1342,79 @@ def _replay_targets(rec: Recording, ctl, floor_Pa: float, first: int, offsets: d
             table[:, 0] = nominal("axial_strain")
         else:
             kinds[0] = "stress"
-            table[:, 0] = -(np.maximum(rec.column("axial_stress_Pa"), floor_Pa)
+            table[:, 0] = -(_floored(smooth, "axial_stress_Pa", rec.column("axial_stress_Pa"),
+                                     floor_Pa)
                             if test == "oedometer"
-                            else rec.column("mean_stress_Pa") + 2.0 / 3.0 * q)
+                            else smooth("axial_stress_Pa", rec.column("mean_stress_Pa")
+                                        + 2.0 / 3.0 * q))
         if test == "triaxial":
             kinds[1] = kinds[2] = "stress"
             if ctl.constraints["radial_stress"] == "constant":
                 radial = np.full(n, float(meta["cell_pressure_Pa"]))
             else:
-                radial = rec.column("mean_stress_Pa") - rec.column("deviator_stress_Pa") / 3.0
+                radial = smooth("radial_stress_Pa", rec.column("mean_stress_Pa")
+                                - rec.column("deviator_stress_Pa") / 3.0)
             table[:, 1] = table[:, 2] = -radial
             if p is not None and q is not None:
-                sa0, sr0 = p[0] + 2.0 * q[0] / 3.0, p[0] - q[0] / 3.0
+                p_0 = float(p[0])
+                q_0 = _measured_start(rec, "deviator_stress_Pa") or 0.0
+                sa0, sr0 = p_0 + 2.0 * q_0 / 3.0, p_0 - q_0 / 3.0
             else:
                 sa0 = sr0 = float(meta["cell_pressure_Pa"])
         else:
-            if col("axial_stress_Pa") is not None:
-                sa0 = float(col("axial_stress_Pa")[0])
+            if ctl.driven == "axial_stress":
+                sa0 = max(-float(table[0, 0]), floor_Pa)
+            elif col("axial_stress_Pa") is not None:
+                sa0 = _measured_start(rec, "axial_stress_Pa")
             if col("radial_stress_Pa") is not None:
-                sr0 = float(col("radial_stress_Pa")[0])
-            elif sa0 is not None:
+                sr0 = _measured_start(rec, "radial_stress_Pa")
+            if sr0 is None and sa0 is not None:
                 sr0 = float(meta.get("K0", 1.0)) * sa0
     elif test == "isotropic":
         if ctl.driven == "mean_stress":
             kinds[0] = kinds[1] = kinds[2] = "stress"
-            table[:, 0] = table[:, 1] = table[:, 2] = -np.maximum(rec.column("mean_stress_Pa"),
-                                                                  floor_Pa)
+            table[:, 0] = table[:, 1] = table[:, 2] = -_floored(
+                smooth, "mean_stress_Pa", rec.column("mean_stress_Pa"), floor_Pa)
         else:
-            v = rec.column("volumetric_strain")
+            v = smooth("volumetric_strain", rec.column("volumetric_strain"))
             offsets["volumetric_strain"] = float(v[0])
             table[:, 0] = table[:, 1] = table[:, 2] = ((1.0 - v) / (1.0 - v[0])) ** (1 / 3) - 1
-        if col("mean_stress_Pa") is not None:
-            sa0 = sr0 = float(col("mean_stress_Pa")[0])
+        if ctl.driven == "mean_stress":
+            sa0 = sr0 = -float(table[0, 0])
+        elif col("mean_stress_Pa") is not None:
+            sa0 = _measured_start(rec, "mean_stress_Pa")
+            sr0 = sa0
     elif test == "simple_shear":
         spin = "xy"
         kinds[0] = "stress"
         if ctl.constraints["normal_stress"] == "recorded":
-            normal = rec.column("normal_stress_Pa")
+            normal = smooth("normal_stress_Pa", rec.column("normal_stress_Pa"))
         elif "normal_stress_Pa" in meta:
             normal = np.full(n, float(meta["normal_stress_Pa"]))
         else:
             normal = np.full(n, float(rec.column("normal_stress_Pa")[first]))
         table[:, 0] = -normal
-        sa0 = float(col("normal_stress_Pa")[0]) if col("normal_stress_Pa") is not None \
-            else float(normal[0])
+        sa0 = float(normal[0]) if ctl.constraints["normal_stress"] == "recorded" or \
+            col("normal_stress_Pa") is None else float(col("normal_stress_Pa")[0])
         sr0 = float(meta.get("K0", 1.0)) * sa0
         if ctl.driven == "shear_strain":
-            g = rec.column("shear_strain")
+            g = smooth("shear_strain", rec.column("shear_strain"))
             offsets["shear_strain"] = float(g[0])
             table[:, 3] = -(g - g[0])
         else:
             kinds[3] = "stress"
-            table[:, 3] = -rec.column("shear_stress_Pa")
-        if col("shear_stress_Pa") is not None:
-            tau0 = float(col("shear_stress_Pa")[0])
+            table[:, 3] = -smooth("shear_stress_Pa", rec.column("shear_stress_Pa"))
+        if kinds[3] == "stress":
+            tau0 = -float(table[0, 3])
+        elif col("shear_stress_Pa") is not None:
+            tau0 = _measured_start(rec, "shear_stress_Pa") or 0.0
     else:  # validate() refuses other tests
         raise RecordingError(f"replay of {test!r} recordings is not supported", path=rec.path)
     return kinds, table, spin, (sa0, sr0, tau0)
 
 
 def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
-           state=None) -> Recording:
+           state=None, denoise: bool = True) -> Recording:
     """Reproduce ``recording``'s loading program with ``model``.
 
     The ``# control:`` line and the controlled columns define the path (e.g. a drained
@@ -1254,6 +1449,14 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
     The returned header says ``# seating_rows:``, ``# seating_floor_Pa:`` and
     ``# floor_rows:`` (rows held at the floor) where a floor applied.
 
+    Noise on the driving channels. A transducer reads the prescribed quantity with noise too,
+    and a model driven along every noisy reversal ratchets (its stress drifts in a hold, its
+    void ratio compacts in shear). With ``denoise`` (the default) each driving channel whose
+    noise is measurable is replaced, stage by stage, by its denoised path
+    (:mod:`biomassfe.lab.denoise`: straight segments between the events the data show, held
+    exactly where the data hold); the header line ``# denoised:`` says which and how (noise,
+    segments, holds, recorded - denoised RMS). Noise-free channels are driven as recorded.
+
     ``substeps_per_row``: driver steps between two rows; None (default) takes as many as
     keep every step below 1e-3 nominal strain and 5 % relative stress change
     (:func:`auto_substeps`), i.e. one step per row for densely sampled recordings.
@@ -1264,10 +1467,10 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
     :class:`ConvergenceError` naming the file, the row (1-based, with its line in the file)
     and the time it was driving towards.
     """
-    seat = seating(recording)
+    seat = seating(recording, denoise=denoise)
     rec = without_seating(recording, seat)
     k = seat.rows
-    prog, offsets = replay_program(rec, substeps_per_row=substeps_per_row)
+    prog, offsets = replay_program(rec, substeps_per_row=substeps_per_row, denoise=denoise)
     st = None
     if state is not None:
         st = state.copy()
@@ -1299,10 +1502,23 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
     if seat.column is not None and (k or seat.clamped):
         meta["seating_rows"] = float(k)
         meta["seating_floor_Pa"] = float(seat.floor_Pa)
-        meta["floor_rows"] = float(len(seat.clamped))
+        meta["floor_rows"] = float(prog.meta.get("floor_rows", len(seat.clamped)))
+    if prog.denoised:
+        meta["denoised"] = denoising_summary(prog)
     if recording.path:
         meta["replay_of"] = str(recording.path)
     return Recording(test=recording.test, meta=meta, columns=cols)
+
+
+def denoising_summary(prog: Program) -> str:
+    """One line naming every denoised driving channel of a replay program and how."""
+    parts = []
+    for name, number, d in prog.denoised:
+        unit = "Pa" if name.endswith("_Pa") else ""
+        where = name if number is None else f"{name} (stage {number})"
+        where = where.replace("(stage ", "(stages ") if "-" in str(number) else where
+        parts.append(f"{where}: {d.describe(unit)}")
+    return "; ".join(parts)
 
 
 def _replay_failure(recording: Recording, rec: Recording, k: int,

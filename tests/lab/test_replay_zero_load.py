@@ -84,8 +84,24 @@ def test_loading_branch_matches_the_noise_free_replay(replays):
     d = d - d[0]
     span = float(np.ptp(ref.columns["axial_strain"]))
     assert np.sqrt(np.mean(d**2)) < NOISE["axial_strain"] + 0.01 * span
-    np.testing.assert_allclose(out.columns["axial_stress_Pa"][rows],
-                               noisy.columns["axial_stress_Pa"][rows], rtol=1e-6)
+    # the model is driven along the denoised stress: nearer the noise-free path than the
+    # recorded one is, and within half the noise of it (RMS)
+    driven = out.columns["axial_stress_Pa"][rows]
+    true = clean.columns["axial_stress_Pa"][rows]
+    recorded = noisy.columns["axial_stress_Pa"][rows]
+    rms = float(np.sqrt(np.mean((driven - true) ** 2)))
+    assert rms < NOISE["axial_stress_Pa"] / 2
+    assert rms < 0.5 * float(np.sqrt(np.mean((recorded - true) ** 2)))
+    assert "axial_stress_Pa: noise" in out.meta["denoised"]
+
+
+def test_replay_without_denoising_follows_the_recorded_stress(kfs, replays):
+    noisy, _, _, _ = replays
+    out = replay(kfs, noisy, denoise=False)
+    k = int(out.meta["seating_rows"])
+    np.testing.assert_allclose(out.columns["axial_stress_Pa"][k:-3],
+                               noisy.columns["axial_stress_Pa"][k:-3], rtol=1e-6)
+    assert "denoised" not in out.meta
 
 
 def test_unloading_to_zero_ends_near_zero_stress(replays):
