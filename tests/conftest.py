@@ -34,14 +34,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 def _numbers(v):
-    """Every number in a JSON-like value, recursively."""
+    """Every non-integer number in a JSON-like value, recursively (a misfit is a float, and
+    JSON keeps 10.0 a float; counts such as evaluations are integers and could equal a
+    sentinel by chance)."""
     if isinstance(v, dict):
         for x in v.values():
             yield from _numbers(x)
     elif isinstance(v, (list, tuple)):
         for x in v:
             yield from _numbers(x)
-    elif isinstance(v, (int, float)) and not isinstance(v, bool):
+    elif isinstance(v, float):
         yield v
 
 
