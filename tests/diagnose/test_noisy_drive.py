@@ -1,0 +1,90 @@
+"""Replays of recordings with noise on the driven channels (the generator's lab profile).
+
+For every kind of benchmark case (the first of each mechanism and a control: a staged
+oedometer from zero load with holds, a loop and small cycles, unloaded to almost zero; a
+simple shear with its consolidation recorded; a second shear and an isotropic compression from
+zero load; 1,000-2,300 rows each, noise on every channel), the truth's replay of the noisy
+recording -- as the diagnosis replays it -- matches its replay of the noise-free twin within the
+1 % noise level on every compared column. Driven as recorded (no denoising), the same replays
+ratchet far off (a quarter of the range and more), so the comparison can fail.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import constitutive
+from biomassfe.calibration.fit import default_columns
+from biomassfe.diagnose.benchmark import case_specs
+from biomassfe.diagnose.replayer import ElementReplayer
+from biomassfe.diagnose.synthetic import make_case
+from biomassfe.lab.element import replay, without_seating
+
+NOISE = 0.01
+CASES = case_specs(1, 1)
+
+
+def truth_model(case):
+    start = constitutive.load_parameters(case.base_set, model="hypoplastic")
+    base = dataclasses.replace(start, **{k: v for k, v in case.truth_base.items()
+                                         if hasattr(start, k)})
+    model = constitutive.model_class("hypoplastic")(base)
+    if case.mechanism:
+        from constitutive.extensions import extend
+
+        model = extend(model, case.mechanism, **case.truth_extra)
+    return model
+
+
+def misfits(model, noisy, clean, **kw):
+    """Per compared column: (RMS, max) of the noisy replay minus the clean one, of range."""
+    rec = without_seating(noisy, None) if kw.get("denoise", True) else noisy
+    sim = ElementReplayer().replay(model, rec) if not kw else replay(model, rec, **kw)
+    twin = replay(model, clean, denoise=False)
+    k = noisy.n - sim.n
+    out = {}
+    for c in default_columns(noisy):
+        d = (sim.columns[c] - twin.columns[c][k:]) / float(np.ptp(clean.columns[c]))
+        out[c] = (float(np.sqrt(np.mean(d * d))), float(np.abs(d).max()))
+    return out
+
+
+@pytest.fixture(scope="module", params=CASES, ids=lambda s: s[0] or "control")
+def case(request):
+    mech, seed, index, _ = request.param
+    c = make_case(mech, seed, index=index)
+    return c, truth_model(c)
+
+
+def test_lab_profile_recordings(case):
+    c, _ = case
+    assert len(c.recordings) == 4
+    assert all(900 <= r.n <= 2400 for r in c.recordings)
+    oed = c.recordings[0]
+    assert oed.test == "oedometer" and len(oed.stage_controls()) >= 10
+    # noise on the driven channels too: the prescribed axial stress is not smooth in a hold
+    stages = np.asarray(oed.columns["stage"])
+    hold = np.asarray(oed.columns["axial_stress_Pa"])[stages == 2]
+    assert np.std(hold) > 0.003 * np.ptp(oed.columns["axial_stress_Pa"])
+    # zero load at the start (a reading within the noise of zero) and almost zero at the end
+    a = np.asarray(oed.columns["axial_stress_Pa"])
+    assert abs(a[0]) < 0.05 * np.ptp(a) and a[-1] < 0.05 * np.ptp(a)
+
+
+def test_noisy_drive_replays_like_its_noise_free_twin(case):
+    c, model = case
+    for noisy, clean in zip(c.recordings, c.clean, strict=True):
+        for col, (rms, worst) in misfits(model, noisy, clean).items():
+            assert rms <= NOISE, (c.name, noisy.path, col, rms)
+            assert worst <= 3 * NOISE, (c.name, noisy.path, col, worst)
+
+
+def test_driving_along_the_noise_ratchets(case):
+    # the same replay driven along the recorded (noisy) values: the oedometer's holds, loop
+    # and cycles ratchet the strain far beyond the noise
+    c, model = case
+    oed = misfits(model, c.recordings[0], c.clean[0], denoise=False)
+    assert max(rms for rms, _ in oed.values()) > 5 * NOISE
