@@ -273,10 +273,25 @@ def column_ranges(rec, cols: Sequence[str]) -> np.ndarray:
     return r
 
 
+def _denoised_drive(rec) -> bool:
+    """Whether an element replay of ``rec`` follows a denoised driving path."""
+    if rec.test not in ("oedometer", "triaxial", "isotropic", "simple_shear"):
+        return False
+    from biomassfe.lab.element import replay_program
+
+    try:
+        return bool(replay_program(rec)[0].denoised)
+    except Exception:  # noqa: BLE001 - the replay itself will say what is wrong
+        return False
+
+
 class Evaluator:
     """Replays recordings with a model and returns normalised residual blocks.
 
-    ``full``: the recordings; ``fit``: their fitting rows (:func:`fit_rows`). Residuals are
+    ``full``: the recordings; ``fit``: their fitting rows (:func:`fit_rows`). A recording
+    whose replay follows a denoised driving path is replayed whole while fitting (a fast
+    replay) and compared at its fitting rows: its fitting rows alone would drive the model
+    along the noisy values (and too few rows to denoise them). Residuals are
     ``(sim - rec) / range`` with the range of the full recorded column; a failed replay (or one
     with non-finite values) gives :data:`PENALTY` everywhere, for the optimiser only:
     :attr:`failures` says which replays of the last call failed and why, and no misfit built on
@@ -303,6 +318,10 @@ class Evaluator:
         self.ranges = [column_ranges(r, c) for r, c in zip(self.full, self.columns, strict=True)]
         self.rows = [fit_rows(r, max_rows) for r in self.full]
         self.fit = [take_rows(r, i) for r, i in zip(self.full, self.rows, strict=True)]
+        #: recordings replayed whole while fitting (their fitting rows taken from the replay):
+        #: those driven along denoised paths, which a subsample of the noisy rows would lose
+        self.whole = [_denoised_drive(r) and len(i) < r.n
+                      for r, i in zip(self.full, self.rows, strict=True)]
         #: per recording of the last :meth:`simulate`, why its replay failed (None: it ran)
         self.failures: list[str | None] = []
         self.n_evaluations = 0
@@ -319,9 +338,13 @@ class Evaluator:
         """Replays (or the exception of a failed one) of the ``which`` recordings."""
         t0 = time.perf_counter()
         out = []
-        for rec in self.recordings(which):
+        for i, rec in enumerate(self.recordings(which)):
             try:
-                out.append(self.replayer.replay(model, rec, fast=which == "fit"))
+                if which == "fit" and self.whole[i]:
+                    sim = self.replayer.replay(model, self.full[i], fast=True)
+                    out.append(take_rows(sim, self.rows[i]))
+                else:
+                    out.append(self.replayer.replay(model, rec, fast=which == "fit"))
             except Exception as exc:  # noqa: BLE001 - any model or lab failure is a misfit
                 out.append(exc)
         self.failures = [str(x) or type(x).__name__ if isinstance(x, Exception) else None

@@ -9,6 +9,7 @@ columns) without any change elsewhere.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Iterable, Sequence
 from typing import Protocol, runtime_checkable
@@ -135,40 +136,104 @@ FAST_STRESS_STEP = 0.05
 TIME_SCALE_SHARE = 0.25
 
 
+#: rows a fast replay drives the model to: a row is kept where the driven quantities have moved
+#: by this nominal strain or relative stress since the last kept row, at every corner of the
+#: driven path and at the end of every stage; the model's values at the rows between are
+#: interpolated in time
+KEEP_STRAIN = 2e-3
+KEEP_STRESS = 0.05
+#: a target's second difference below this share of its range is no corner (a denoised path is
+#: straight between its corners to rounding)
+CORNER_TOLERANCE = 1e-7
+
+
+def _kept_rows(stage, start: np.ndarray, t_start: float, times: np.ndarray, max_dt: float,
+               p_min: float) -> np.ndarray:
+    """Rows (of the stage's own) a fast replay drives to (see :data:`KEEP_STRAIN`), from the
+    targets ``start`` at ``t_start``."""
+    table = np.asarray(stage.table, dtype=float)
+    m = table.shape[0]
+    if m <= 2:
+        return np.arange(m)
+    kinds = np.array([c.kind == "stress" for c in stage.controls])
+    path = np.vstack([start, table])
+    t = np.concatenate([[t_start], times])
+    scale = np.maximum(np.ptp(path, axis=0), 1e-300)
+    dt = np.maximum(np.diff(t), 1e-300)
+    slope = np.diff(path, axis=0) / dt[:, None]
+    bend = np.abs(slope[1:] - slope[:-1]) * (0.5 * (dt[1:] + dt[:-1]))[:, None] / scale
+    corner = np.zeros(m, dtype=bool)
+    corner[:-1] = (bend > CORNER_TOLERANCE).any(axis=1)
+    keep = np.zeros(m, dtype=bool)
+    keep[-1] = True
+    ref = path[0]
+    t_ref = t[0]
+    for r in range(m):
+        x = path[r + 1]
+        moved = np.where(kinds, np.abs(x - ref) / np.maximum(np.maximum(np.abs(x), np.abs(ref)),
+                                                             p_min) / KEEP_STRESS,
+                         np.abs(x - ref) / KEEP_STRAIN)
+        if keep[r] or corner[r] or moved.max() >= 1.0 or t[r + 1] - t_ref > max_dt:
+            keep[r] = True
+            ref, t_ref = x, t[r + 1]
+    return np.flatnonzero(keep)
+
+
 def _fast_replay(element, model, rec: Recording) -> Recording:
-    """:func:`biomassfe.lab.element.replay` with coarser driver steps (same program)."""
+    """:func:`biomassfe.lab.element.replay` with coarser driver steps, to fewer rows.
+
+    The program is the replay's own (denoised paths included). Within each stage the model
+    is driven to the rows :func:`_kept_rows` keeps, with driver steps of at most
+    :data:`FAST_STRAIN_STEP` / :data:`FAST_STRESS_STEP` (the lab's steps where a coarse step
+    would outlast :data:`TIME_SCALE_SHARE` of the model's time scale, and rows never further
+    apart in time than that); the values at the other rows are interpolated in time.
+    """
     import dataclasses
 
-    prog, offsets = element.replay_program(rec, max_step=(FAST_STRAIN_STEP, FAST_STRESS_STEP))
+    prog, offsets = element.replay_program(rec)
     tau = getattr(model, "time_scale_s", None)
+    max_dt = TIME_SCALE_SHARE * tau if tau is not None else math.inf
     t = rec.columns.get("time_s")
-    if tau is not None and t is not None:
-        # rows whose coarse steps would outlast the model's time scale keep the lab's steps
-        t = np.asarray(t, dtype=float)
-        exact_prog = None
-        stages = []
-        a = 1  # the stage's first row
-        for i, stage in enumerate(prog.stages):
-            subs = np.array(stage.substeps)
-            b = a + len(subs)
-            slow = np.diff(t[a - 1:b]) / subs > TIME_SCALE_SHARE * tau
-            if slow.any():
-                if exact_prog is None:
-                    exact_prog, _ = element.replay_program(rec)
-                exact = np.array(exact_prog.stages[i].substeps)
-                subs = np.where(slow, np.maximum(subs, exact), subs)
-                stage = dataclasses.replace(stage, substeps=tuple(int(x) for x in subs))
-            stages.append(stage)
-            a = b
-        prog = dataclasses.replace(prog, stages=tuple(stages))
+    times = np.asarray(t, dtype=float) if t is not None else np.arange(rec.n, dtype=float)
+    stages = []
+    kept_rows = [0]
+    a = 1  # the stage's first row
+    start = None
     s0 = prog.initial_local_stress()
-    st = model.initial_state(1, s0, prog.e0)
+    for stage in prog.stages:
+        m = len(stage.row_fractions)
+        kinds = [c.kind for c in stage.controls]
+        if start is None:
+            start = np.where(np.array(kinds) == "stress", s0.reshape(9)[element._FLAT], 0.0)
+        rows = _kept_rows(stage, start, times[a - 1], times[a:a + m], max_dt,
+                          element.P0_DEFAULT)
+        table = np.asarray(stage.table, dtype=float)[rows]
+        fr = tuple(float(stage.row_fractions[r]) for r in rows[:-1]) + (1.0,)
+        subs = element.auto_substeps(kinds, table, start, element.P0_DEFAULT,
+                                     strain_step=FAST_STRAIN_STEP,
+                                     stress_step=FAST_STRESS_STEP)
+        if max_dt < math.inf:
+            # rows whose coarse steps would outlast the model's time scale keep finer steps
+            dt = np.diff(np.concatenate([[times[a - 1]], times[a + rows]]))
+            exact = element.auto_substeps(kinds, table, start, element.P0_DEFAULT)
+            subs = tuple(int(max(s_, e_) if d_ / s_ > max_dt else s_)
+                         for s_, e_, d_ in zip(subs, exact, dt, strict=True))
+        stages.append(dataclasses.replace(stage, row_fractions=fr, substeps=subs, table=table))
+        kept_rows += (a + rows).tolist()
+        start = np.asarray(stage.table, dtype=float)[-1]
+        a += m
+    prog = dataclasses.replace(prog, stages=tuple(stages))
+    st = model.initial_state(1, prog.initial_local_stress(), prog.e0)
     hist = element.simulate(model, prog, st)
-    t = rec.columns.get("time_s")
-    if t is not None:
-        hist.time = np.asarray(t, dtype=float).copy()
+    hist.time = times[np.asarray(kept_rows)]
     cols = element.history_columns(hist, list(rec.columns), offsets=offsets)
-    return Recording(test=rec.test, meta=dict(rec.meta), columns=cols)
+    out = {}
+    for name, v in cols.items():
+        if name in ("time_s", element.STAGE_COLUMN):
+            out[name] = np.asarray(rec.columns[name], dtype=float).copy()
+        else:
+            out[name] = np.interp(times, hist.time, v)
+    return Recording(test=rec.test, meta=dict(rec.meta), columns=out)
 
 
 class ReplayerSet:

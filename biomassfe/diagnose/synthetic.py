@@ -230,8 +230,9 @@ def _lab_shear(sn: float, gam: float, g: float, e0: float, rows: int, staged: bo
     T_cons = 0.9 * sn / 20.0  # at 20 Pa/s
     stages = (make_stage(T_cons, rows=n_cons, substeps=2, shear_spin="xy",
                          name="consolidation", xx=stress(-sn), xy=FIXED),
+              # the shear strain u/h0 from the height at the first row (the recording format)
               make_stage(gam / g, rows=rows - n_cons, shear_spin="xy", name="shear",
-                         zero_strain=True, xx=HELD, xy=strain(rate=-g)))
+                         xx=HELD, xy=strain(rate=-g)))
     controls = ("shear_strain; normal_stress recorded; lateral_strain zero (consolidation)",
                 "shear_strain; normal_stress constant; lateral_strain zero (shearing)")
     return Program(test="simple_shear", stages=stages, e0=float(e0), p0=0.1 * sn,
