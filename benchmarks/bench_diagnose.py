@@ -1,24 +1,29 @@
-"""Wall time of the element-level diagnosis of 3-recording cases on one core.
+"""Wall time of the element-level diagnosis on one core.
 
-Target (issue 4): the diagnosis of a 3-recording case runs in under 60 s on one core.
+Targets: a 4-recording case of 1,500-2,000 rows per recording (noise on every channel, staged
+programs from zero load: the generator's lab profile) finishes within 90 s on one core
+(issue 10); the earlier 3-recording cases of a few hundred rows (``--profile classic``)
+within 60 s (issue 4).
 
-Cases (each three recordings, 1 % noise, started from ``pine-as-ground``):
+Cases (started from ``pine-as-ground``):
 
 * the full demo case (``demos/diagnose_concealed.py``: an oedometer with three holds and an
-  unload-reload loop, two simple-shear tests; concealed creep);
+  unload-reload loop, two simple-shear tests; concealed creep; noise on every channel);
 * one benchmark case per mechanism of :mod:`biomassfe.diagnose.synthetic` (its first seed)
-  and one control;
+  and one control, in the chosen profile (default ``lab``: four recordings of 1,000-2,300
+  rows);
 * ``age-creep-variant``: the slowest case of ``diagnose-benchmark --variants`` (age creep of
   :mod:`biomassfe.diagnose.variants` with ``t_0`` = 6 s, whose replays keep the lab's steps
   in most rows).
 
-Printed per case: seconds, verdict, evaluations (replays of the whole set while fitting), full
-resolution replays, the split into calibration and attribution, and the cost of one
-evaluation. Single-threaded: the BLAS and numba thread counts are set to 1 before numpy loads.
+Printed per case: recordings and rows, seconds, verdict, evaluations (replays of the whole set
+while fitting), full resolution replays, the split into calibration and attribution, and the
+cost of one evaluation. Single-threaded: the BLAS and numba thread counts are set to 1 before
+numpy loads.
 
-Run: ``.venv/bin/python benchmarks/bench_diagnose.py [--cases demo,creep,...,control]``
-(``--repeat 2`` runs each case twice and reports the faster, so that numba's first-call
-compilation is not timed).
+Run: ``.venv/bin/python benchmarks/bench_diagnose.py [--cases demo,creep,...,control]
+[--profile lab|classic]`` (``--repeat 2`` runs each case twice and reports the faster, so
+that numba's first-call compilation is not timed).
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
     os.environ.setdefault(_var, "1")
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGET_S = 60.0
+TARGET_S = {"lab": 90.0, "classic": 60.0}
 
 
 def _demo_recordings():
@@ -56,7 +61,7 @@ def _demo_recordings():
 SLOWEST_VARIANT = ("creep", 4)
 
 
-def _case_recordings(name: str):
+def _case_recordings(name: str, profile: str = "lab"):
     from biomassfe.diagnose.benchmark import case_specs
     from biomassfe.diagnose.synthetic import MECHANISMS, make_case
 
@@ -66,14 +71,15 @@ def _case_recordings(name: str):
         mech, idx = SLOWEST_VARIANT
         specs = case_specs(6, 0, mechanisms=list(VARIANTS), variant=True)
         spec = next(s for s in specs if s[0] == mech and s[2] == idx)
-        return make_case(spec[0], spec[1], index=spec[2], variant=True).recordings
+        return make_case(spec[0], spec[1], index=spec[2], variant=True,
+                         profile=profile).recordings
     specs = case_specs(1, 1)
     mech = None if name == "control" else name
     if mech is not None and mech not in MECHANISMS:
         raise SystemExit(f"unknown case {name!r}; known: demo, control, age-creep-variant, "
                          f"{', '.join(MECHANISMS)}")
     spec = next(s for s in specs if s[0] == mech)
-    return make_case(spec[0], spec[1], index=spec[2]).recordings
+    return make_case(spec[0], spec[1], index=spec[2], profile=profile).recordings
 
 
 def main(argv=None) -> int:
@@ -84,12 +90,13 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default="demo," + ",".join(MECHANISMS)
                     + ",control,age-creep-variant")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--profile", choices=("lab", "classic"), default="lab")
     a = ap.parse_args(argv)
     rows = []
-    print(f"{'case':24s} {'s':>6s} {'verdict':24s} {'evals':>5s} {'full':>4s} "
-          f"{'calib s':>7s} {'attrib s':>8s} {'s/eval':>6s}")
+    print(f"{'case':24s} {'recs':>4s} {'rows':>5s} {'s':>6s} {'verdict':24s} {'evals':>5s} "
+          f"{'full':>4s} {'calib s':>7s} {'attrib s':>8s} {'s/eval':>6s}")
     for name in [c.strip() for c in a.cases.split(",") if c.strip()]:
-        recs = _demo_recordings() if name == "demo" else _case_recordings(name)
+        recs = _demo_recordings() if name == "demo" else _case_recordings(name, a.profile)
         best = None
         for _ in range(max(1, a.repeat)):
             t0 = time.perf_counter()
@@ -101,13 +108,15 @@ def main(argv=None) -> int:
         t = d.timing
         per = t["replay_s"] / max(t["evaluations"] + 3 * t["full_evaluations"], 1)
         rows.append(s)
-        print(f"{name:24s} {s:6.1f} {d.verdict:24s} {t['evaluations']:5d} "
+        print(f"{name:24s} {len(recs):4d} {sum(r.n for r in recs):5d} {s:6.1f} "
+              f"{d.verdict:24s} {t['evaluations']:5d} "
               f"{t['full_evaluations']:4d} {t['calibration_s']:7.1f} {t['attribution_s']:8.1f} "
               f"{per:6.3f}", flush=True)
     worst = max(rows)
-    print(f"\n{len(rows)} three-recording cases: median {statistics.median(rows):.1f} s, "
-          f"max {worst:.1f} s on one core (target < {TARGET_S:g} s): "
-          f"{'met' if worst < TARGET_S else 'NOT met'}")
+    target = TARGET_S[a.profile]
+    print(f"\n{len(rows)} cases ({a.profile} profile): median {statistics.median(rows):.1f} s, "
+          f"max {worst:.1f} s on one core (target < {target:g} s): "
+          f"{'met' if worst < target else 'NOT met'}")
     return 0
 
 

@@ -93,15 +93,30 @@ has none (a simple-shear ``normal_stress_Pa`` column without the key), it holds 
 value at the stage's start (the previous stage's last row). A recording without a ``stage``
 column is one stage under its ``# control:`` line; the two forms are not mixed.
 
+Noise on the driven channels
+----------------------------
+The prescribed quantity is a measured column like the others and may carry noise. A replay
+(:func:`biomassfe.lab.element.replay`) drives the model along its *denoised path*
+(:mod:`biomassfe.lab.denoise`: straight segments between the holds, reversals, rate steps and
+stage changes the data show, held exactly constant where the data hold), estimated over each run
+of stages that drive the column; the replay's header says what was denoised (``# denoised:``).
+Noise-free columns, and monotonic ones in recordings without ``time_s`` (digitised curves), are
+driven as recorded.
+
 Zero load
 ---------
 A stress-driven recording (oedometer driven by ``axial_stress_Pa``, isotropic by
 ``mean_stress_Pa``) may start at zero load (seating) and be unloaded to zero. The model has no
-stiffness at zero stress, so a replay (:func:`biomassfe.lab.element.replay`) works above a
-seating floor, ``max(10 Pa, 3 x the noise deviation of the driven column)``, or
-``max(10 Pa, F)`` with an optional ``# seating_floor_Pa: F`` line: the leading rows below the
-floor are seating (not replayed, not fitted), and later targets below it are held at the
-floor. ``# e0:`` stays the void ratio at the first row.
+stiffness at zero stress, so a replay works above a seating floor,
+``max(10 Pa, 3 x the noise deviation of the driven column)``, or ``max(10 Pa, F)`` with an
+optional ``# seating_floor_Pa: F`` line: the leading rows whose denoised driven stress is below
+the floor are seating (not replayed, not fitted). The replay starts at the first row above it,
+from that row's stress and from the void ratio and strain read off the first rows there (not
+one noisy row); strains stay measured from the first row of the file. Later, the model follows
+the denoised unloading down to 10 Pa (held at the seating floor where the column is driven as
+recorded). ``# e0:`` stays the void ratio at the first row. A recording looser than the model
+can hold at the replay's start (``e0`` above ``e_i(p)`` of the chosen set) is refused with
+``e0``, ``e_i(p)`` and what to do.
 
 Unit checks (heuristics, documented so a user can predict them)
 ---------------------------------------------------------------

@@ -118,6 +118,32 @@ def default_columns(rec) -> list[str]:
     return out
 
 
+def fitting_rows(rec, max_rows: int | None):
+    """``rec`` as fitted with at most about ``max_rows`` rows (:func:`subsample`).
+
+    A recording whose driving channels are denoised (:func:`biomassfe.lab.element.replay`) is
+    subsampled from its denoised copy, the rows either side of every corner of the driven
+    path kept (:func:`biomassfe.lab.element.denoised_copy`): a subsample of the noisy rows
+    would drive the model along the noise, with too few rows to denoise it. Where a denoised
+    channel is not a column of its own (a triaxial's stresses), every row is fitted.
+    """
+    if max_rows is None or rec.n <= max_rows:
+        return rec
+    element = _lab()
+    try:
+        den = element.denoised_copy(rec)
+        driven = bool(element.replay_program(element.without_seating(rec))[0].denoised)
+    except Exception:  # noqa: BLE001 - the replay will say what is wrong with the recording
+        den, driven = None, False
+    if den is None:
+        return rec if driven else subsample(rec, max_rows)
+    copy, corners = den
+    even = np.unique(np.round(np.linspace(0, copy.n - 1, max_rows)).astype(int))
+    idx = np.unique(np.concatenate([even, corners]))
+    return copy.copy(columns={k: np.asarray(v)[idx] for k, v in copy.columns.items()},
+                     path=copy.path)
+
+
 def subsample(rec, max_rows: int | None):
     """A copy of ``rec`` with at most ``max_rows`` rows, evenly spread, first and last kept.
 
@@ -510,7 +536,7 @@ def fit_parameters(
     w = np.ones(len(recordings)) if weights is None else np.asarray(weights, dtype=float)
     if w.shape != (len(recordings),) or np.any(w < 0):
         raise ValueError("weights: one non-negative number per recording")
-    fit_recs = [subsample(r, max_rows) for r in recordings]
+    fit_recs = [fitting_rows(r, max_rows) for r in recordings]
     # ranges of the full data, so that subsampling does not change the normalisation
     ranges = [_ranges(r, c) for r, c in zip(recordings, cols, strict=True)]
     nrows = [r.n for r in fit_recs]
@@ -765,7 +791,7 @@ def fit_scalar(model_name: str, recordings: Sequence, start_params, name: str,
     """
     start = _resolve_start(model_name, start_params)
     cls = constitutive.model_class(model_name)
-    recs = [subsample(_lab().without_seating(r), max_rows) for r in recordings]
+    recs = [fitting_rows(_lab().without_seating(r), max_rows) for r in recordings]
     cols = _columns_for(recs, columns)
     count = {"n": 0}
 

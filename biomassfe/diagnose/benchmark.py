@@ -43,26 +43,27 @@ TARGETS = {"recovery": 0.90, "false_alarms": 0.05, "rmse_reduction": 0.50}
 
 
 def case_specs(per_mechanism: int = 6, controls: int = 6, seed: int = 20160739,
-               mechanisms: Sequence[str] = MECHANISMS, variant: bool = False
-               ) -> list[tuple]:
-    """``(mechanism or None, case seed, index, variant)`` for every case."""
+               mechanisms: Sequence[str] = MECHANISMS, variant: bool = False,
+               profile: str = "lab") -> list[tuple]:
+    """``(mechanism or None, case seed, index, variant, profile)`` for every case."""
     out: list[tuple] = []
     for m_i, m in enumerate(mechanisms):
         for i in range(per_mechanism):
-            out.append((m, seed + 1000 * (m_i + 1) + i, i, variant))
+            out.append((m, seed + 1000 * (m_i + 1) + i, i, variant, profile))
     for i in range(controls):
-        out.append((None, seed + i, i, variant))
+        out.append((None, seed + i, i, variant, profile))
     return out
 
 
 def _model_error(rec_noisy, clean, blocks, cols) -> float:
     """RMSE (normalised as the diagnosis does) of a model's replay against the clean truth."""
     per = []
+    k = clean.n - rec_noisy.n  # the seating rows the diagnosis left out
     for j, c in enumerate(cols):
         y = np.asarray(rec_noisy.columns[c], dtype=float)
         rg = float(np.ptp(y)) or 1.0
         sim = y + blocks[j] * rg
-        d = (sim - np.asarray(clean.columns[c], dtype=float)) / rg
+        d = (sim - np.asarray(clean.columns[c], dtype=float)[k:]) / rg
         per.append(math.sqrt(float(np.mean(d * d))))
     return float(np.mean(per))
 
@@ -71,8 +72,9 @@ def run_case(spec, settings: Settings | None = None) -> dict:
     """Make and diagnose one case; returns a JSON-ready dict of what the benchmark scores."""
     mechanism, seed, index = spec[:3]
     variant = bool(spec[3]) if len(spec) > 3 else False
+    profile = spec[4] if len(spec) > 4 else "lab"
     t0 = time.perf_counter()
-    case = make_case(mechanism, seed, index=index, variant=variant)
+    case = make_case(mechanism, seed, index=index, variant=variant, profile=profile)
     t_make = time.perf_counter() - t0
     t0 = time.perf_counter()
     diag = diagnose(case.recordings, "hypoplastic", case.base_set,
@@ -97,15 +99,17 @@ def run_case(spec, settings: Settings | None = None) -> dict:
     if mechanism is not None and diag.mismatch:
         num = den = 0.0
         covered = [np.zeros(r.n, dtype=bool) for r in diag.recordings]
+        # the true rows of the rows the diagnosis kept (seating rows left out)
+        kept = [t[len(t) - r.n:] for t, r in zip(case.true_rows, diag.recordings, strict=True)]
         for w in diag.mismatch:
-            tr = case.true_rows[w.recording]
+            tr = kept[w.recording]
             a, b = w.rows
             frac = float(tr[a:b + 1].mean()) if b >= a else 0.0
             num += w.share * frac
             den += w.share
             covered[w.recording][a:b + 1] = True
-        n_true = sum(int(t.sum()) for t in case.true_rows)
-        hit = sum(int((c & t).sum()) for c, t in zip(covered, case.true_rows, strict=True))
+        n_true = sum(int(t.sum()) for t in kept)
+        hit = sum(int((c & t).sum()) for c, t in zip(covered, kept, strict=True))
         out["localisation_precision"] = num / den if den > 0 else None
         out["localisation_recall"] = hit / n_true if n_true else None
     return out
@@ -166,12 +170,13 @@ def run_benchmark(per_mechanism: int = 6, controls: int = 6, seed: int = 2016073
                   jobs: int = 1, mechanisms: Sequence[str] = MECHANISMS,
                   settings: Settings | None = None,
                   progress: Callable[[dict], None] | None = None,
-                  variant: bool = False) -> dict:
+                  variant: bool = False, profile: str = "lab") -> dict:
     """Run every case (in ``jobs`` processes) and summarise; returns ``{"summary", "cases"}``.
 
     ``variant``: hide the mechanisms as written differently (:mod:`.variants`).
+    ``profile``: how the recordings are made (:data:`.synthetic.PROFILES`).
     """
-    specs = case_specs(per_mechanism, controls, seed, mechanisms, variant)
+    specs = case_specs(per_mechanism, controls, seed, mechanisms, variant, profile)
     results: list[dict] = []
     t0 = time.perf_counter()
     if jobs <= 1:
@@ -184,7 +189,12 @@ def run_benchmark(per_mechanism: int = 6, controls: int = 6, seed: int = 2016073
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             futs = [pool.submit(run_case, s, settings) for s in specs]
             for f in futs:
-                r = f.result()
+                try:
+                    r = f.result()
+                except BaseException:
+                    # a case that raised stops the benchmark now, not after all the others
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
                 results.append(r)
                 if progress:
                     progress(r)
@@ -193,6 +203,7 @@ def run_benchmark(per_mechanism: int = 6, controls: int = 6, seed: int = 2016073
     summary["jobs"] = jobs
     summary["seed"] = seed
     summary["variant"] = variant
+    summary["profile"] = profile
     summary["settings"] = asdict(settings or Settings())
     return {"summary": summary, "cases": results}
 

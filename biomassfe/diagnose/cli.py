@@ -6,7 +6,7 @@
         --json OUT.json --report OUT_DIR [--mechanisms creep,cohesion] [--free phi_c,h_s]
         [--max-rows 60] [--seed 0] [--quiet]
     biomassfe diagnose-benchmark [--per-mechanism 6] [--controls 6] [--seed N] [--jobs 2]
-        [--out DIR] [--quick] [--variants]
+        [--out DIR] [--quick] [--variants] [--profile lab|classic]
 
 ``diagnose`` prints a short plain-language verdict (and, unless ``--quiet``, a line per
 step), writes the JSON contract of :meth:`biomassfe.diagnose.pipeline.Diagnosis.as_dict` to
@@ -62,7 +62,8 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     p.add_argument("--time-budget", type=float, default=None, metavar="S",
                    help="seconds the candidate refits, held-out checks and standard errors "
-                        "may take in all (default 51; give more for many recordings)")
+                        "may take in all (default: 51, or 7 per thousand rows of all the "
+                        "recordings where that is more)")
     p.add_argument("--quiet", action="store_true", help="print the verdict only")
     p.set_defaults(func=run)
 
@@ -85,6 +86,11 @@ def register(subparsers) -> None:
     b.add_argument("--variants", action="store_true",
                    help="hide mechanisms written differently from the library's "
                         "(biomassfe.diagnose.variants) instead of the library's own")
+    b.add_argument("--profile", choices=("lab", "classic"), default="lab",
+                   help="how the recordings are made: 'lab' (default: noise on every channel, "
+                        "the driven ones too, staged programs from zero load, 1,000-2,300 rows"
+                        " per recording, four recordings) or 'classic' (the earlier generator:"
+                        " noise on the measured columns only, a few hundred rows, three)")
     b.set_defaults(func=run_benchmark)
 
 
@@ -183,7 +189,7 @@ def run_benchmark(args) -> int:
               flush=True)
 
     result = bench(per, ctrl, args.seed, jobs, mechs, progress=progress,
-                   variant=args.variants)
+                   variant=args.variants, profile=args.profile)
     print()
     print(format_summary(result["summary"]))
     if args.out is not None:

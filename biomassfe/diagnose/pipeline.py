@@ -87,7 +87,9 @@ class Settings:
     of this time once the standard errors of an accepted candidate are set aside (measured
     cost of the candidate's evaluations, with floors that still make a fit), no further
     candidate is refitted once it has passed and the leave-one-recording-out second chance is
-    skipped when it would overrun; the first refit always runs.
+    skipped when it would overrun; the first refit always runs. None (the default) scales it
+    with the data: :data:`BUDGET_MIN_S`, or :data:`BUDGET_PER_1000_ROWS_S` per thousand rows
+    of all recordings where that is more.
     """
 
     max_rows: int = 60
@@ -99,12 +101,25 @@ class Settings:
     refit_top: int = 3
     refit_budget: int = 44
     heldout_budget: int = 12
-    time_budget_s: float = 51.0
+    time_budget_s: float | None = None
     delta_bic_max: float = -10.0
     heldout_gain_min: float = 0.25
     local_gain_min: float = 0.25
     rmse_gain_min: float = 0.10
     seed: int = 0
+
+
+#: the time budget of the refits (:class:`Settings`): at least this, or this per thousand rows
+BUDGET_MIN_S = 51.0
+BUDGET_PER_1000_ROWS_S = 7.0
+
+
+def time_budget(cfg: Settings, recordings: Sequence[Recording]) -> float:
+    """The refits' time budget for ``recordings`` (:class:`Settings`)."""
+    if cfg.time_budget_s is not None:
+        return float(cfg.time_budget_s)
+    rows = sum(r.n for r in recordings)
+    return max(BUDGET_MIN_S, BUDGET_PER_1000_ROWS_S * rows / 1000.0)
 
 
 @dataclass
@@ -219,7 +234,7 @@ class Diagnosis:
             "activities": self.activities,
             "signatures": self.signatures,
             "recordings": [{"file": n, "test": r.test, "rows": r.n, "columns": c,
-                            "noise": nz}
+                            "noise": nz, "driving": _driving(r)}
                            for n, r, c, nz in zip(self.names, self.recordings, self.columns,
                                                   noise, strict=True)],
             "base_parameters": self.base_values,
@@ -258,6 +273,16 @@ def _ssr_weighted(blocks, masks=None) -> float:
             continue
         vals.extend(np.mean(bb * bb, axis=1))
     return float(np.mean(vals)) if vals else math.nan
+
+
+def _driving(rec: Recording) -> list[dict]:
+    """The denoised driving channels of ``rec``'s replay (element tests; else none)."""
+    from biomassfe.lab.element import driving_paths
+
+    try:
+        return driving_paths(rec)
+    except Exception:  # noqa: BLE001 - not an element test: its replayer drives it
+        return []
 
 
 def load_recordings(paths: Sequence) -> list[Recording]:
@@ -301,6 +326,7 @@ def diagnose(recordings: Sequence, model: str = "hypoplastic",
     cfg = settings or Settings()
     say = progress or (lambda s: None)
     recs = load_recordings(recordings)
+    cfg = dataclasses.replace(cfg, time_budget_s=time_budget(cfg, recs))
     if names is None:
         names = [Path(r.path).name if r.path else f"recording {i + 1}"
                  for i, r in enumerate(recs)]

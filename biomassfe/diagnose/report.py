@@ -180,6 +180,22 @@ def _markdown(diag, files) -> str:
         for c, s in zip(cols, per, strict=True):
             L.append(f"| {name} | {rec.test} | {c} | {100 * s.sigma:.3g} | {100 * s.rms:.3g} | "
                      f"{s.S:.2f} | {s.rho1:.2f} | {'yes' if s.structured else 'no'} |")
+    L += ["", "## Driving channels", "",
+          "What each replay was driven with: the denoised path of every noisy driving channel "
+          "(straight segments between the events the data show, holds exactly constant), or "
+          "the recorded values.", ""]
+    from .pipeline import _driving
+
+    for name, rec in zip(diag.names, diag.recordings, strict=True):
+        paths = _driving(rec)
+        if not paths:
+            L.append(f"- {name}: as recorded")
+            continue
+        for p in paths:
+            where = "" if p["stages"] is None else f" (stages {p['stages']})"
+            L.append(f"- {name}, {p['column']}{where}: noise {p['noise']:.3g}, "
+                     f"{p['segments']} straight segments, {p['holds']} held constant, "
+                     f"recorded - denoised RMS {p['rms']:.3g}")
     L += ["", "## Where the mismatch lives", ""]
     if diag.mismatch:
         L += ["| recording | activity | axis | from | to | share |", "|---|---|---|---|---|---|"]

@@ -1510,6 +1510,70 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
     return Recording(test=recording.test, meta=meta, columns=cols)
 
 
+#: driving channels that are recording columns themselves (a triaxial's driven axial or
+#: radial stress is computed from the mean and deviator stress columns, which are responses)
+_PLAIN_DRIVEN = {("oedometer", "axial_stress_Pa"), ("oedometer", "axial_strain"),
+                 ("triaxial", "axial_strain"), ("isotropic", "mean_stress_Pa"),
+                 ("isotropic", "volumetric_strain"), ("simple_shear", "shear_strain"),
+                 ("simple_shear", "normal_stress_Pa"), ("simple_shear", "shear_stress_Pa")}
+
+
+def denoised_copy(recording: Recording) -> tuple[Recording, np.ndarray] | None:
+    """``recording`` (without seating rows, :func:`without_seating`) with each denoised
+    driving column replaced by its denoised path, and the rows either side of every corner of
+    those paths (a subsample that keeps them replays the same path). None where nothing is
+    denoised, or where a denoised channel is not a column of its own (a triaxial's stresses).
+    """
+    rec = without_seating(recording)
+    parts = rec.control_stages()
+    seat = seating(rec)
+    runs = _driven_runs(rec, parts, seat.floor_Pa)
+    t = rec.columns.get("time_s")
+    cols = {k: np.array(v, dtype=float) for k, v in rec.columns.items()}
+    corners: set = set()
+    done: set = set()
+    from biomassfe.lab.denoise import denoise_path
+
+    for (name, _), (lo, hi, inner, _) in runs.items():
+        if (name, lo) in done:
+            continue
+        done.add((name, lo))
+        if (rec.test, name) not in _PLAIN_DRIVEN:
+            # a channel computed from response columns: denoised, it cannot be written back
+            values = np.asarray(rec.columns["mean_stress_Pa"], dtype=float) + (
+                2.0 / 3.0 if name == "axial_stress_Pa" else -1.0 / 3.0) * np.asarray(
+                rec.columns["deviator_stress_Pa"], dtype=float)
+            if denoise_path(values[lo:hi], None if t is None else np.asarray(t)[lo:hi],
+                            inner).applied:
+                return None
+            continue
+        d = denoise_path(cols[name][lo:hi], None if t is None else np.asarray(t)[lo:hi],
+                         inner)
+        if not d.applied:
+            continue
+        cols[name][lo:hi] = d.values
+        x = np.asarray(t, dtype=float)[lo:hi] if t is not None else np.arange(hi - lo,
+                                                                               dtype=float)
+        for c in d.corners:
+            j = int(np.searchsorted(x, c))
+            corners.update(r for r in range(lo + j - 1, lo + j + 2) if lo <= r < hi)
+        corners.update({lo, hi - 1})
+    if not corners:
+        return None
+    return rec.copy(columns=cols, path=rec.path), np.array(sorted(corners), dtype=int)
+
+
+def driving_paths(recording: Recording) -> list[dict]:
+    """How a replay drives ``recording``: per denoised driving channel ``{"column", "stages",
+    "noise", "segments", "holds", "rms", "corners_s"}`` (stages: None for a one-control
+    recording, else ``"k"`` or ``"j-k"``); empty where every channel is driven as recorded."""
+    seat = seating(recording)
+    prog, _ = replay_program(without_seating(recording, seat))
+    return [{"column": name, "stages": number, "noise": d.noise, "segments": d.segments,
+             "holds": d.holds, "rms": d.rms, "corners_s": list(d.corners)}
+            for name, number, d in prog.denoised]
+
+
 def denoising_summary(prog: Program) -> str:
     """One line naming every denoised driving channel of a replay program and how."""
     parts = []

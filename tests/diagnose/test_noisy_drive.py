@@ -21,7 +21,7 @@ from biomassfe.calibration.fit import default_columns
 from biomassfe.diagnose.benchmark import case_specs
 from biomassfe.diagnose.replayer import ElementReplayer
 from biomassfe.diagnose.synthetic import make_case
-from biomassfe.lab.element import replay, without_seating
+from biomassfe.lab.element import driving_paths, replay, without_seating
 
 NOISE = 0.01
 CASES = case_specs(1, 1)
@@ -88,3 +88,17 @@ def test_driving_along_the_noise_ratchets(case):
     c, model = case
     oed = misfits(model, c.recordings[0], c.clean[0], denoise=False)
     assert max(rms for rms, _ in oed.values()) > 5 * NOISE
+
+
+def test_driving_paths_name_what_was_denoised(case):
+    c, _ = case
+    oed = c.recordings[0]
+    paths = {p["column"]: p for p in driving_paths(oed)}
+    n = len(oed.stage_controls())
+    assert paths["axial_strain"]["stages"] == "1"
+    stress = paths["axial_stress_Pa"]
+    assert stress["stages"] == f"2-{n}" and stress["segments"] == n - 1
+    assert stress["holds"] >= 3  # the three load holds
+    # the noise estimate against the generator's 1 % of the range
+    assert stress["noise"] == pytest.approx(0.01 * np.ptp(oed.columns["axial_stress_Pa"]),
+                                            rel=0.3)

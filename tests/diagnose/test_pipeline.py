@@ -106,8 +106,13 @@ def test_json_contract_and_report(creep_case, tmp_path):
     for c in js["candidates"]:
         assert {"name", "delta_bic", "rmse", "parameters"} <= set(c)
         assert all(isinstance(v, float) for v in c["parameters"].values())
+    # the demo's oedometer is driven along the denoised path of its noisy axial stress
+    drv = js["recordings"][0]["driving"]
+    assert [p["column"] for p in drv] == ["axial_stress_Pa"] and drv[0]["holds"] >= 2
     files = write_report(d, tmp_path / "report")
-    assert (tmp_path / "report" / "report.md").read_text().startswith("# Diagnosis: creep")
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert text.startswith("# Diagnosis: creep")
+    assert "## Driving channels" in text and "axial_stress_Pa: noise" in text
     assert (tmp_path / "report" / "candidates.png").stat().st_size > 5000
     assert len(files["fits"]) == len(recs) and len(files["residuals"]) == len(recs)
 
