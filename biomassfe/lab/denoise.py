@@ -297,7 +297,7 @@ def _spline_fit(x: np.ndarray, y: np.ndarray, knots: np.ndarray, s: float
             slope = float(np.sum((xs - xs.mean()) * (ys - ys.mean()))) / sxx
             span = knots[k + 1] - knots[k]
             held = abs(slope) * span <= HOLD_SE * s * span / math.sqrt(sxx)
-        holds += held
+        holds += int(held)
         group[k + 1] = group[k] + (0 if held else 1)
     G = np.zeros((K, int(group[-1]) + 1))
     G[np.arange(K), group] = 1.0
@@ -309,4 +309,4 @@ def _spline_fit(x: np.ndarray, y: np.ndarray, knots: np.ndarray, s: float
     j = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, K - 2)
     flat = group[j] == group[j + 1]
     out[flat] = c[group[j[flat]]]
-    return out, holds
+    return out, int(holds)

@@ -1019,6 +1019,10 @@ def seating(recording: Recording, p_min: float = P0_DEFAULT, *, denoise: bool = 
             v[lo:hi] = denoise_path(v[lo:hi], None if t is None else np.asarray(t)[lo:hi],
                                     inner).values
     above = np.flatnonzero(v >= floor * (1.0 - 1e-6))  # a floor written to 10 digits
+    if float(recording.meta.get("seating_rows", 0.0) or 0.0) > 0:
+        # without_seating() made this recording: its seating is gone (a fresh denoised path of
+        # the rows kept may dip below the floor at the start; its targets are raised to it)
+        above = np.concatenate([[0], above[above > 0]])
     if len(stages) > 1:
         low = v < floor * (1.0 - 1e-6)
         k = int(above[0]) if seated[0] is stages[0] and above.size else 0
@@ -1560,6 +1564,13 @@ def denoised_copy(recording: Recording) -> tuple[Recording, np.ndarray] | None:
         corners.update({lo, hi - 1})
     if not corners:
         return None
+    # measured start values the full recording reads as zero load stay zero in a subsample
+    # (whose first rows span too much of the test to estimate their noise)
+    driven = {name for name, part in runs if part == 0}  # driven in the first stage
+    for name in ("axial_stress_Pa", "radial_stress_Pa", "mean_stress_Pa", "deviator_stress_Pa",
+                 "shear_stress_Pa"):
+        if name in cols and name not in driven and _measured_start(rec, name) is None:
+            cols[name][0] = 0.0
     return rec.copy(columns=cols, path=rec.path), np.array(sorted(corners), dtype=int)
 
 
@@ -1569,8 +1580,9 @@ def driving_paths(recording: Recording) -> list[dict]:
     recording, else ``"k"`` or ``"j-k"``); empty where every channel is driven as recorded."""
     seat = seating(recording)
     prog, _ = replay_program(without_seating(recording, seat))
-    return [{"column": name, "stages": number, "noise": d.noise, "segments": d.segments,
-             "holds": d.holds, "rms": d.rms, "corners_s": list(d.corners)}
+    return [{"column": name, "stages": number, "noise": float(d.noise),
+             "segments": int(d.segments), "holds": int(d.holds), "rms": float(d.rms),
+             "corners_s": [float(c) for c in d.corners]}
             for name, number, d in prog.denoised]
 
 

@@ -69,7 +69,7 @@ def test_failed_trial_points_are_not_reported_as_misfits(rec, monkeypatch, json_
 
 def test_fitted_parameters_that_fail_to_replay_keep_the_start(rec, tmp_path, monkeypatch,
                                                                capsys, json_numbers):
-    # every model but the start replays the 30 fitting rows; on the full recording only the
+    # every model but the start replays the fitting rows; on the full recording only the
     # start replays: the fitted h_s cannot be reported, the start is kept
     path = tmp_path / "oed.csv"
     write_recording(path, rec)
@@ -77,7 +77,9 @@ def test_fitted_parameters_that_fail_to_replay_keep_the_start(rec, tmp_path, mon
     state = {"full": False}
 
     def replay(model, recording, **kw):
-        state["full"] = recording.n > 30
+        # the full recording less its seating rows; the fitting rows are 30 and the rows
+        # either side of the driven path's corners
+        state["full"] = recording.n > rec.n - 5
         return real_replay(model, recording, **kw)
 
     monkeypatch.setattr(element, "replay", replay)

@@ -54,7 +54,7 @@ def misfits(model, noisy, clean, **kw):
 
 @pytest.fixture(scope="module", params=CASES, ids=lambda s: s[0] or "control")
 def case(request):
-    mech, seed, index, _ = request.param
+    mech, seed, index = request.param[:3]
     c = make_case(mech, seed, index=index)
     return c, truth_model(c)
 
@@ -102,3 +102,29 @@ def test_driving_paths_name_what_was_denoised(case):
     # the noise estimate against the generator's 1 % of the range
     assert stress["noise"] == pytest.approx(0.01 * np.ptp(oed.columns["axial_stress_Pa"]),
                                             rel=0.3)
+
+
+def test_calibration_subsample_follows_the_denoised_path(case):
+    # calibrate fits a subsample: of the denoised copy, corners kept, so that its replay is
+    # the full replay at those rows (a subsample of the noisy rows ratchets on the noise)
+    from biomassfe.calibration.fit import fitting_rows, subsample
+
+    c, model = case
+    oed = without_seating(c.recordings[0])
+    sub = fitting_rows(oed, 60)
+    assert 60 <= sub.n < oed.n
+    full = replay(model, oed)
+    t_full = np.asarray(full.columns["time_s"])
+    idx = np.searchsorted(t_full, np.asarray(sub.columns["time_s"]))
+    assert np.array_equal(t_full[idx], sub.columns["time_s"])
+    part = replay(model, sub)
+    noisy_part = replay(model, subsample(oed, sub.n))
+    err = max(np.abs(part.columns[col] - full.columns[col][idx]).max()
+              / float(np.ptp(oed.columns[col])) for col in default_columns(oed))
+    # the plain subsample of the noisy rows, for comparison
+    t_n = np.searchsorted(t_full, np.asarray(noisy_part.columns["time_s"]))
+    worst = max(np.abs(noisy_part.columns[col] - full.columns[col][t_n]).max()
+                / float(np.ptp(oed.columns[col])) for col in default_columns(oed))
+    # measured: 0.0009 at most, against 0.006-0.056 for the subsample of the noisy rows
+    assert err < 0.002
+    assert worst > max(3.0 * err, 0.005)

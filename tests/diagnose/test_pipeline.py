@@ -145,10 +145,25 @@ def test_cli_help_states_the_default_time_budget():
     import argparse
 
     from biomassfe.diagnose.cli import register
-    from biomassfe.diagnose.pipeline import Settings
+    from biomassfe.diagnose.pipeline import (
+        BUDGET_MIN_S,
+        BUDGET_PER_1000_ROWS_S,
+        Settings,
+        time_budget,
+    )
 
     ap = argparse.ArgumentParser()
     register(ap.add_subparsers())
     sub = ap._subparsers._group_actions[0].choices["diagnose"]  # noqa: SLF001
     text = " ".join(sub.format_help().split())
-    assert f"(default {Settings().time_budget_s:g};" in text
+    assert (f"(default: {BUDGET_MIN_S:g}, or {BUDGET_PER_1000_ROWS_S:g} per thousand rows"
+            in text)
+    # the budget scales with the data: 4 x 2,000 rows get 56 s, 4 x 500 rows the minimum
+
+    class Rec:
+        def __init__(self, n):
+            self.n = n
+
+    assert time_budget(Settings(), [Rec(2000)] * 4) == pytest.approx(56.0)
+    assert time_budget(Settings(), [Rec(500)] * 4) == BUDGET_MIN_S
+    assert time_budget(Settings(time_budget_s=600.0), [Rec(2000)] * 4) == 600.0
