@@ -948,8 +948,9 @@ class Seating:
         rows: leading rows whose driven stress is below the floor (seating): the replay
             starts at the first row at or above the floor; these rows are neither replayed
             nor fitted.
-        clamped: later rows whose driven stress is below the floor (unloading to zero): the
-            model is driven to the floor there and held at it.
+        clamped: later rows whose driven stress is below the floor (unloading to zero): a
+            replay along the denoised path follows it down to ``P0_DEFAULT`` there; one along
+            the recorded values is held at the floor.
     """
 
     column: str | None
@@ -1444,14 +1445,15 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
       column, else ``e0 - (1 + e0) volumetric_strain``); the model rows of the seating repeat
       that start state and are not fitted (``biomassfe.calibration`` and
       ``biomassfe.diagnose`` drop them, :func:`without_seating`).
-    * Unloading below the floor: the driven stress follows the recording down to the floor
-      and is held there while the recorded stress goes on to zero. The model's stress there
-      is the floor, its strains stop changing: the rebound below the floor (a share of the
-      floor over the unloading range of the recorded rebound, at most) is not modelled. The
-      rows stay in the comparison, so that this shows as a misfit instead of being hidden.
+    * Unloading below the floor: with ``denoise`` (a noisy driven stress) the model follows
+      the denoised unloading down to 10 Pa (``P0_DEFAULT``), below which it has no stiffness;
+      driven as recorded, the driven stress follows the recording down to the floor and is
+      held there while the recorded stress goes on to zero, and the rebound below the floor
+      is not modelled. The rows stay in the comparison, so that what is not modelled shows
+      as a misfit instead of being hidden.
 
     The returned header says ``# seating_rows:``, ``# seating_floor_Pa:`` and
-    ``# floor_rows:`` (rows held at the floor) where a floor applied.
+    ``# floor_rows:`` (rows whose driven stress was raised to a floor) where a floor applied.
 
     Noise on the driving channels. A transducer reads the prescribed quantity with noise too,
     and a model driven along every noisy reversal ratchets (its stress drifts in a hold, its
