@@ -1042,22 +1042,25 @@ def seating(recording: Recording, p_min: float = P0_DEFAULT, *, denoise: bool = 
     return Seating(col, floor, noise, k, clamped)
 
 
+def _index_runs(flags) -> list[tuple[int, int]]:
+    """``(first, last)`` index of each run of consecutive true ``flags``."""
+    out, start = [], None
+    for k, f in enumerate(list(flags) + [False]):
+        if f and start is None:
+            start = k
+        elif not f and start is not None:
+            out.append((start, k - 1))
+            start = None
+    return out
+
+
 def _stage_runs(stages, chosen) -> list[tuple[int, int, tuple[int, ...]]]:
     """``(first row, end row, stage starts inside)`` of each run of consecutive stages of
     ``chosen``."""
-    out = []
-    run: list = []
-    for st in stages:
-        if any(st is c for c in chosen):
-            run.append(st)
-            continue
-        if run:
-            out.append(run)
-        run = []
-    if run:
-        out.append(run)
-    return [(r[0].start, r[-1].stop, tuple(st.start - r[0].start for st in r[1:]))
-            for r in out]
+    flags = [any(st is c for c in chosen) for st in stages]
+    return [(stages[i].start, stages[j].stop,
+             tuple(stages[k].start - stages[i].start for k in range(i + 1, j + 1)))
+            for i, j in _index_runs(flags)]
 
 
 def replay_start(recording: Recording, p_min: float = P0_DEFAULT) -> tuple[int, float, float]:
@@ -1230,14 +1233,7 @@ def _driven_runs(rec: Recording, parts, floor_Pa: float) -> dict:
         asked.append(set(names))
     runs: dict = {}
     for name in set().union(*asked):
-        i = 0
-        while i < len(parts):
-            if name not in asked[i]:
-                i += 1
-                continue
-            j = i
-            while j + 1 < len(parts) and name in asked[j + 1]:
-                j += 1
+        for i, j in _index_runs([name in a for a in asked]):
             lo, hi = parts[i].start, parts[j].stop
             inner = tuple(parts[k].start - lo for k in range(i + 1, j + 1))
             nums = [parts[k].number for k in (i, j)]
@@ -1245,7 +1241,6 @@ def _driven_runs(rec: Recording, parts, floor_Pa: float) -> dict:
                 f"{nums[0]}" if i == j else f"{nums[0]}-{nums[1]}")
             for k in range(i, j + 1):
                 runs[(name, k)] = (lo, hi, inner, label)
-            i = j + 1
     return runs
 
 
