@@ -241,15 +241,40 @@ def corner_rows(rec, limit: int = 40) -> np.ndarray:
 
 def fit_rows(rec, max_rows: int | None) -> np.ndarray:
     """Row indices used while fitting: evenly spread (as :func:`subsample`), plus the corners
-    of the loading path and the rows either side of them."""
+    of the loading path and the rows either side of them.
+
+    Where the replay follows denoised driving paths, the corners are those of the denoised
+    paths (:func:`biomassfe.lab.element.denoised_copy`). Read off the noisy channels, every
+    noise spike looks like a corner: the sharpest 40 were kept, so two thirds of the fitting
+    rows of a noisy 2,000-row recording were the rows with the largest noise, and a fit that
+    scored well on them could make the whole recording worse.
+    """
     n = rec.n
     if max_rows is None or n <= max_rows:
         return np.arange(n)
     base = np.unique(np.round(np.linspace(0, n - 1, max_rows)).astype(int))
-    c = corner_rows(rec)
-    extra = np.concatenate([c - 1, c, c + 1]) if c.size else np.array([], dtype=int)
+    extra = _denoised_corner_rows(rec)
+    if extra is None:
+        c = corner_rows(rec)
+        extra = np.concatenate([c - 1, c, c + 1]) if c.size else np.array([], dtype=int)
     idx = np.unique(np.concatenate([base, extra[(extra >= 0) & (extra < n)]]))
     return idx
+
+
+def _denoised_corner_rows(rec) -> np.ndarray | None:
+    """The rows either side of the corners of ``rec``'s denoised driving paths, or None where
+    its replay is not driven along denoised paths written into its columns."""
+    if rec.test not in ("oedometer", "triaxial", "isotropic", "simple_shear"):
+        return None
+    from biomassfe.lab.element import denoised_copy
+
+    try:
+        den = denoised_copy(rec)
+    except Exception:  # noqa: BLE001 - the replay itself will say what is wrong
+        return None
+    if den is None or den[0].n != rec.n:  # (seating rows: not the rows of rec)
+        return None
+    return np.asarray(den[1], dtype=int)
 
 
 def take_rows(rec, idx: np.ndarray):

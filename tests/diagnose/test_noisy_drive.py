@@ -128,3 +128,29 @@ def test_calibration_subsample_follows_the_denoised_path(case):
     # measured: 0.0009 at most, against 0.006-0.056 for the subsample of the noisy rows
     assert err < 0.002
     assert worst > max(3.0 * err, 0.005)
+
+
+def test_fitting_rows_are_not_picked_by_the_noise(case):
+    # the diagnosis fits at evenly spread rows plus the rows either side of the driven path's
+    # corners. Read off the noisy channels, the "corners" were the 40 largest noise spikes:
+    # two thirds of the fitting rows, the driven columns' noise there about twice its RMS.
+    # With the denoised paths' corners, the noise at the fitting rows is the noise anywhere.
+    from biomassfe.diagnose.fitting import corner_rows, fit_rows
+    from biomassfe.lab.element import denoised_copy
+
+    c, _ = case
+    for rec in c.recordings:
+        r = without_seating(rec)
+        den, corners = denoised_copy(r)
+        rows = fit_rows(r, 60)
+        even = np.unique(np.round(np.linspace(0, r.n - 1, 60)).astype(int))
+        assert set(even) <= set(rows) and set(rows) - set(even) <= set(corners)
+        for col in default_columns(r):
+            dev = np.asarray(r.columns[col]) - np.asarray(den.columns[col])
+            if np.count_nonzero(dev) < r.n // 2:
+                continue  # a response column (not denoised; its start row may be set)
+            spread = float(np.sqrt(np.mean(dev ** 2)))
+            assert float(np.sqrt(np.mean(dev[rows] ** 2))) < 1.3 * spread, (r.test, col)
+            # the rows the noisy channels call corners, for comparison
+            spikes = corner_rows(r)
+            assert float(np.sqrt(np.mean(dev[spikes] ** 2))) > 1.5 * spread, (r.test, col)
