@@ -9,6 +9,7 @@ columns) without any change elsewhere.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import warnings
 from collections.abc import Iterable, Sequence
@@ -147,15 +148,40 @@ KEEP_STRESS = 0.05
 CORNER_TOLERANCE = 1e-7
 
 
+_kept_cache: dict[bytes, np.ndarray] = {}
+_KEPT_CACHE_SIZE = 256
+
+
 def _kept_rows(stage, start: np.ndarray, t_start: float, times: np.ndarray, max_dt: float,
                p_min: float) -> np.ndarray:
     """Rows (of the stage's own) a fast replay drives to (see :data:`KEEP_STRAIN`), from the
-    targets ``start`` at ``t_start``."""
+    targets ``start`` at ``t_start``.
+
+    They depend on the program and the model's time scale only, and a fit replays one
+    program many times: they are cached (a row-by-row scan, a third of a fast replay's time
+    on recordings of 2,000 rows).
+    """
     table = np.asarray(stage.table, dtype=float)
     m = table.shape[0]
     if m <= 2:
         return np.arange(m)
     kinds = np.array([c.kind == "stress" for c in stage.controls])
+    key = hashlib.blake2b(b"|".join([
+        table.tobytes(), np.asarray(start, dtype=float).tobytes(),
+        np.asarray(times, dtype=float).tobytes(), kinds.tobytes(),
+        repr((float(t_start), float(max_dt), float(p_min))).encode()]),
+        digest_size=16).digest()
+    hit = _kept_cache.get(key)
+    if hit is None:
+        hit = _scan_kept_rows(table, kinds, start, t_start, times, max_dt, p_min)
+        if len(_kept_cache) >= _KEPT_CACHE_SIZE:
+            _kept_cache.pop(next(iter(_kept_cache)))
+        _kept_cache[key] = hit
+    return hit.copy()
+
+
+def _scan_kept_rows(table, kinds, start, t_start, times, max_dt, p_min) -> np.ndarray:
+    m = table.shape[0]
     path = np.vstack([start, table])
     t = np.concatenate([[t_start], times])
     scale = np.maximum(np.ptp(path, axis=0), 1e-300)
@@ -179,7 +205,7 @@ def _kept_rows(stage, start: np.ndarray, t_start: float, times: np.ndarray, max_
     return np.flatnonzero(keep)
 
 
-def _fast_replay(element, model, rec: Recording) -> Recording:
+def _fast_replay(element, model, recording: Recording) -> Recording:
     """:func:`biomassfe.lab.element.replay` with coarser driver steps, to fewer rows.
 
     The program is the replay's own (denoised paths included). Within each stage the model
@@ -190,6 +216,9 @@ def _fast_replay(element, model, rec: Recording) -> Recording:
     """
     import dataclasses
 
+    seat = element.seating(recording)
+    rec = element.without_seating(recording, seat)
+    k = seat.rows
     prog, offsets = element.replay_program(rec)
     tau = getattr(model, "time_scale_s", None)
     max_dt = TIME_SCALE_SHARE * tau if tau is not None else math.inf
@@ -230,10 +259,11 @@ def _fast_replay(element, model, rec: Recording) -> Recording:
     out = {}
     for name, v in cols.items():
         if name in ("time_s", element.STAGE_COLUMN):
-            out[name] = np.asarray(rec.columns[name], dtype=float).copy()
+            out[name] = np.asarray(recording.columns[name], dtype=float).copy()
         else:
-            out[name] = np.interp(times, hist.time, v)
-    return Recording(test=rec.test, meta=dict(rec.meta), columns=out)
+            # the seating rows (not replayed) hold the start state, as in the exact replay
+            out[name] = np.concatenate([np.full(k, v[0]), np.interp(times, hist.time, v)])
+    return Recording(test=recording.test, meta=dict(recording.meta), columns=out)
 
 
 class ReplayerSet:

@@ -137,3 +137,20 @@ def test_recording_looser_than_e_i_at_the_start_is_refused(kfs, tmp_path, capsys
     rc = main(["element", "replay", str(tmp_path / "loose.csv"), "--params", "kfs-published",
                "--no-plot", "--out", str(tmp_path / "out")])
     assert rc == 2 and "starting pressure" in capsys.readouterr().err
+
+
+def test_fast_replay_seats_a_recording_as_the_exact_replay_does(kfs, replays):
+    # the diagnosis's fast replay (coarse steps, interpolated rows) of a recording that starts
+    # at zero load: it strips the seating rows itself instead of failing (and falling back to
+    # the exact replay, several times slower) and matches the exact replay within 1e-3 of each
+    # column's range at every row
+    from biomassfe.diagnose.replayer import _fast_replay
+    from biomassfe.lab import element
+
+    noisy, exact = replays[0], replays[1]
+    assert seating(noisy).rows >= 1
+    fast = _fast_replay(element, kfs, noisy)
+    assert fast.n == noisy.n
+    for c in ("axial_strain", "radial_stress_Pa", "void_ratio"):
+        off = np.abs(fast.columns[c] - exact.columns[c]) / np.ptp(exact.columns[c])
+        assert off.max() < 1e-3, c
