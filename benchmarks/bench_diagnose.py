@@ -22,8 +22,9 @@ cost of one evaluation. Single-threaded: the BLAS and numba thread counts are se
 numpy loads.
 
 Run: ``.venv/bin/python benchmarks/bench_diagnose.py [--cases demo,creep,...,control]
-[--profile lab|classic]`` (``--repeat 2`` runs each case twice and reports the faster, so
-that numba's first-call compilation is not timed).
+[--profile lab|classic] [--rows 2000]`` (``--rows`` fixes every lab-profile recording's
+rows, e.g. at the upper end of the target's 1,500-2,000; ``--repeat 2`` runs each case twice
+and reports the faster, so that numba's first-call compilation is not timed).
 """
 
 from __future__ import annotations
@@ -61,10 +62,11 @@ def _demo_recordings():
 SLOWEST_VARIANT = ("creep", 4)
 
 
-def _case_recordings(name: str, profile: str = "lab"):
+def _case_recordings(name: str, profile: str = "lab", rows=None):
     from biomassfe.diagnose.benchmark import case_specs
     from biomassfe.diagnose.synthetic import MECHANISMS, make_case
 
+    rows_kw = {} if rows is None else {"rows": (rows, rows)}
     if name == "age-creep-variant":
         from biomassfe.diagnose.variants import VARIANTS
 
@@ -72,14 +74,14 @@ def _case_recordings(name: str, profile: str = "lab"):
         specs = case_specs(6, 0, mechanisms=list(VARIANTS), variant=True)
         spec = next(s for s in specs if s[0] == mech and s[2] == idx)
         return make_case(spec[0], spec[1], index=spec[2], variant=True,
-                         profile=profile).recordings
+                         profile=profile, **rows_kw).recordings
     specs = case_specs(1, 1)
     mech = None if name == "control" else name
     if mech is not None and mech not in MECHANISMS:
         raise SystemExit(f"unknown case {name!r}; known: demo, control, age-creep-variant, "
                          f"{', '.join(MECHANISMS)}")
     spec = next(s for s in specs if s[0] == mech)
-    return make_case(spec[0], spec[1], index=spec[2], profile=profile).recordings
+    return make_case(spec[0], spec[1], index=spec[2], profile=profile, **rows_kw).recordings
 
 
 def main(argv=None) -> int:
@@ -91,12 +93,16 @@ def main(argv=None) -> int:
                     + ",control,age-creep-variant")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--profile", choices=("lab", "classic"), default="lab")
+    ap.add_argument("--rows", type=int, default=None,
+                    help="rows of every lab-profile recording (default: drawn from "
+                         "1,000-2,000; the oedometer's holds add some)")
     a = ap.parse_args(argv)
     rows = []
     print(f"{'case':24s} {'recs':>4s} {'rows':>5s} {'s':>6s} {'verdict':24s} {'evals':>5s} "
           f"{'full':>4s} {'calib s':>7s} {'attrib s':>8s} {'s/eval':>6s}")
     for name in [c.strip() for c in a.cases.split(",") if c.strip()]:
-        recs = _demo_recordings() if name == "demo" else _case_recordings(name, a.profile)
+        recs = (_demo_recordings() if name == "demo"
+                else _case_recordings(name, a.profile, a.rows))
         best = None
         for _ in range(max(1, a.repeat)):
             t0 = time.perf_counter()

@@ -114,7 +114,8 @@ DRIVEN_STRAIN_SHARE = 0.02
 LAB_ROWS = (1000, 2000)
 
 
-def lab_suite(rng, base, kind: str | None = None, profile: str = "lab") -> tuple[str, list]:
+def lab_suite(rng, base, kind: str | None = None, profile: str = "lab",
+              rows: tuple[int, int] = LAB_ROWS) -> tuple[str, list]:
     """The programs of one case, like a lab's (module docstring), for a material with
     ``base`` params.
 
@@ -122,6 +123,7 @@ def lab_suite(rng, base, kind: str | None = None, profile: str = "lab") -> tuple
     times apart), ``"stresses"`` (two simple-shear tests at one rate, normal stresses 3-5
     times apart), ``"isotropic"`` (one simple-shear test and an isotropic compression); None
     draws one. Every suite starts with the oedometer. ``profile``: see :data:`PROFILES`.
+    ``rows``: the range each lab-profile recording's rows are drawn from.
     """
     if profile not in PROFILES:
         raise ValueError(f"unknown generator profile {profile!r}; known: {', '.join(PROFILES)}")
@@ -158,8 +160,10 @@ def lab_suite(rng, base, kind: str | None = None, profile: str = "lab") -> tuple
                                        stress_rate_Pa_per_s=rate, row_interval_s=dt_row)
         return kind, [oed, ss1, third]
 
+    lo, hi = rows
+
     def rows():
-        return int(rng.integers(LAB_ROWS[0], LAB_ROWS[1] + 1))
+        return int(rng.integers(lo, hi + 1))
 
     oed = _lab_oedometer(rng, e0(), s1, rate, holds, rows())
     ss1 = _lab_shear(sn, gam, g, e0(), rows(), staged=True)
@@ -282,10 +286,12 @@ def true_rows(clean: Recording, clean_off: Recording, share: float = 0.8) -> np.
 
 def make_case(mechanism: str | None, seed: int, *, base_set: str = "pine-as-ground",
               model: str = "hypoplastic", noise: float = 0.01, index: int = 0,
-              variant: bool = False, profile: str = "lab") -> Case:
+              variant: bool = False, profile: str = "lab",
+              rows: tuple[int, int] = LAB_ROWS) -> Case:
     """One case (module docstring); everything follows from ``seed``.
 
-    ``profile``: how the recordings are made (:data:`PROFILES`).
+    ``profile``: how the recordings are made (:data:`PROFILES`); ``rows``: the range of a
+    lab-profile recording's rows.
 
     ``variant``: hide the mechanism as written differently (:mod:`.variants`) instead of the
     library's (mechanisms without a variant keep the library's).
@@ -302,7 +308,8 @@ def make_case(mechanism: str | None, seed: int, *, base_set: str = "pine-as-grou
     for _attempt in range(8):
         base = perturbed_base(start, rng)
         choices = SUITES.get(mechanism or "", ("rates", "stresses", "isotropic"))
-        kind, progs = lab_suite(rng, base, choices[int(rng.integers(len(choices)))], profile)
+        kind, progs = lab_suite(rng, base, choices[int(rng.integers(len(choices)))], profile,
+                                 rows)
         base_model = constitutive.model_class(model)(base)
         extra: dict[str, float] = {}
         truth = base_model
