@@ -324,7 +324,7 @@ class Evaluator:
     """
 
     def __init__(self, recordings: Sequence, replayer=None, columns=None,
-                 max_rows: int | None = 80):
+                 max_rows: int | None = 80, whole_rows: int | None = None):
         self.full = list(recordings)
         if not self.full:
             raise ValueError("no recordings")
@@ -341,12 +341,18 @@ class Evaluator:
             if not c:
                 raise ValueError(f"{r.path or r.test}: no column to compare")
         self.ranges = [column_ranges(r, c) for r, c in zip(self.full, self.columns, strict=True)]
-        self.rows = [fit_rows(r, max_rows) for r in self.full]
+        drive = [_denoised_drive(r) for r in self.full]
+        # a recording replayed whole is compared at more rows for nothing: the replay is the
+        # cost, not the rows it is compared at
+        self.rows = [fit_rows(r, max(max_rows, whole_rows)
+                              if d and max_rows is not None and whole_rows is not None
+                              else max_rows)
+                     for r, d in zip(self.full, drive, strict=True)]
         self.fit = [take_rows(r, i) for r, i in zip(self.full, self.rows, strict=True)]
         #: recordings replayed whole while fitting (their fitting rows taken from the replay):
         #: those driven along denoised paths, which a subsample of the noisy rows would lose
-        self.whole = [_denoised_drive(r) and len(i) < r.n
-                      for r, i in zip(self.full, self.rows, strict=True)]
+        self.whole = [d and len(i) < r.n
+                      for r, d, i in zip(self.full, drive, self.rows, strict=True)]
         #: per recording of the last :meth:`simulate`, why its replay failed (None: it ran)
         self.failures: list[str | None] = []
         self.n_evaluations = 0

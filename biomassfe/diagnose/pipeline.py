@@ -87,12 +87,17 @@ class Settings:
     of this time once the standard errors of an accepted candidate are set aside (measured
     cost of the candidate's evaluations, with floors that still make a fit), no further
     candidate is refitted once it has passed and the leave-one-recording-out second chance is
-    skipped when it would overrun; the first refit always runs. None (the default) scales it
-    with the data: :data:`BUDGET_MIN_S`, or :data:`BUDGET_PER_1000_ROWS_S` per thousand rows
-    of all recordings where that is more.
+    skipped when it would overrun; the first :data:`MIN_REFITS` refits always run. None (the
+    default) scales it with the data: :data:`BUDGET_MIN_S`, or :data:`BUDGET_PER_1000_ROWS_S`
+    per thousand rows of all recordings where that is more.
+
+    ``max_rows``: fitting rows per recording (evenly spread, plus the corners of the driven
+    path); ``whole_rows`` for a recording replayed whole (driven along denoised paths), whose
+    comparison at more rows costs nothing.
     """
 
     max_rows: int = 60
+    whole_rows: int = 150
     base_budget: int = 60
     base_multistart: int = 6
     base_keep: int = 2
@@ -108,6 +113,11 @@ class Settings:
     rmse_gain_min: float = 0.10
     seed: int = 0
 
+
+#: refits that run whatever the time budget (while none has been accepted): where the best
+#: screened candidate fails its checks, the next one is still tried, so that a verdict does not
+#: depend on how fast the machine is
+MIN_REFITS = 2
 
 #: the time budget of the refits (:class:`Settings`): at least this, or this per thousand rows
 BUDGET_MIN_S = 51.0
@@ -332,7 +342,7 @@ def diagnose(recordings: Sequence, model: str = "hypoplastic",
                  for i, r in enumerate(recs)]
     start = base_start(model, params)
     params_name = params if isinstance(params, str) else "custom"
-    ev = Evaluator(recs, replayer, max_rows=cfg.max_rows)
+    ev = Evaluator(recs, replayer, max_rows=cfg.max_rows, whole_rows=cfg.whole_rows)
     timing: dict = {}
 
     # 1-2: replay and calibrate the base model
@@ -584,7 +594,7 @@ def _refit_and_decide(cands, model, start, base_values, bps, base_full, base_fit
         for c in group:
             if len(done) >= cfg.refit_top:
                 return
-            if done and time.perf_counter() - t_start > cfg.time_budget_s:
+            if len(done) >= MIN_REFITS and time.perf_counter() - t_start > cfg.time_budget_s:
                 timing["time_budget_reached"] = True
                 say(f"time budget of {cfg.time_budget_s:g} s reached: {c.name} not refitted")
                 return

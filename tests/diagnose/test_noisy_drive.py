@@ -154,3 +154,22 @@ def test_fitting_rows_are_not_picked_by_the_noise(case):
             # the rows the noisy channels call corners, for comparison
             spikes = corner_rows(r)
             assert float(np.sqrt(np.mean(dev[spikes] ** 2))) > 1.5 * spread, (r.test, col)
+
+
+def test_recordings_replayed_whole_are_compared_at_more_rows(case):
+    # their replay is the cost, not the rows it is compared at: a calibration compared at 60
+    # rows of a 2,000-row shear left a structured void-ratio misfit (a control came out
+    # `unexplained`); at 150 rows it did not
+    from biomassfe.diagnose.fitting import Evaluator
+
+    c, _ = case
+    recs = [without_seating(r) for r in c.recordings]
+    ev = Evaluator(recs, max_rows=60, whole_rows=150)
+    ev60 = Evaluator(recs, max_rows=60)
+    assert any(ev.whole)
+    for rows, rows60, whole, r in zip(ev.rows, ev60.rows, ev.whole, recs, strict=True):
+        if whole:
+            even = np.unique(np.round(np.linspace(0, r.n - 1, 150)).astype(int))
+            assert set(even) <= set(rows) and len(rows) > len(rows60)
+        else:
+            assert list(rows) == list(rows60)

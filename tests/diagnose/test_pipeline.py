@@ -167,3 +167,45 @@ def test_cli_help_states_the_default_time_budget():
     assert time_budget(Settings(), [Rec(2000)] * 4) == pytest.approx(56.0)
     assert time_budget(Settings(), [Rec(500)] * 4) == BUDGET_MIN_S
     assert time_budget(Settings(time_budget_s=600.0), [Rec(2000)] * 4) == 600.0
+
+
+def test_a_spent_time_budget_still_tries_the_next_candidate(monkeypatch):
+    # where the best-screened candidate fails its held-out check, the next one with a
+    # screening delta BIC below the threshold is refitted even once the wall-clock budget is
+    # spent: otherwise the verdict would depend on how fast the machine is (a cohesion case of
+    # the lab benchmark came out `unexplained` two cases at a time and `cohesion` alone)
+    from biomassfe.diagnose import pipeline as pl
+
+    refitted = []
+
+    def fake_refit(c, *args, **kwargs):
+        refitted.append(c.name)
+        c.refitted, c.delta_bic, c.rmse, c.seconds_per_evaluation = True, -500.0, 0.01, 1.0
+
+    def fake_heldout(c, *args, **kwargs):
+        return {"kind": "time halves", "gain": 0.9 if c.name == "cohesion" else -0.2,
+                "failed": None}
+
+    monkeypatch.setattr(pl, "_refit", fake_refit)
+    monkeypatch.setattr(pl, "_heldout", fake_heldout)
+    monkeypatch.setattr(pl, "_rmse_gain", lambda *a, **k: 0.9)
+    monkeypatch.setattr(pl, "_local_gain", lambda *a, **k: 0.9)
+    monkeypatch.setattr(pl, "_stderr", lambda *a, **k: ({}, None))
+
+    def cands():
+        return [pl.Candidate("small_strain_stiffness", "", [], {}, screen_delta_bic=-185.0),
+                pl.Candidate("cohesion", "", [], {}, screen_delta_bic=-13.0),
+                pl.Candidate("creep", "", [], {}, screen_delta_bic=+10.0)]
+
+    spent = Settings(time_budget_s=0.0)
+    got = pl._refit_and_decide(cands(), "hypoplastic", None, {}, [], None, None, None, spent,
+                               lambda s: None, {}, 0.0, {})
+    assert refitted == ["small_strain_stiffness", "cohesion"]
+    assert got is not None and got.name == "cohesion"
+    # a candidate that screens above the threshold is never refitted for this reason
+    refitted.clear()
+    c = cands()
+    c[1].screen_delta_bic = -5.0
+    assert pl._refit_and_decide(c, "hypoplastic", None, {}, [], None, None, None, spent,
+                                lambda s: None, {}, 0.0, {}) is None
+    assert refitted == ["small_strain_stiffness"]
