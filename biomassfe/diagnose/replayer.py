@@ -55,7 +55,11 @@ class ElementReplayer:
     :data:`TIME_SCALE_SHARE` of the model's shortest time scale (``model.time_scale_s``, the
     creep's ``t_ref``): those rows keep the lab's steps (coarse steps had put a simple-shear
     replay with creep 2 % (``t_ref = 0.7 s``) and 0.8 % (``10 s``) of the range, RMS, off the
-    exact one; 0.05 % at ``10 s`` with the guard). A fast replay that fails is repeated
+    exact one; 0.05 % at ``10 s`` with the guard). Where the time scale ages
+    (``model.time_scale_ages``: log-time creep, whose rate decays as ``1 / (t_ref + t)``
+    after a change of load) a step may also last a quarter of the time since the load last
+    changed: in the holds of a laboratory oedometer 2.3 times fewer model updates, 3.3e-4 of
+    the range RMS off the exact replay. A fast replay that fails is repeated
     exactly. Statistics and the reported RMSE always use the exact replay.
     """
 
@@ -137,6 +141,10 @@ FAST_STRESS_STEP = 0.05
 TIME_SCALE_SHARE = 0.25
 
 
+#: a model whose time scale ages (``model.time_scale_ages``) may take longer steps the longer
+#: the load has not changed (:func:`_kept_rows`)
+AGING = True
+
 #: rows a fast replay drives the model to: a row is kept where the driven quantities have moved
 #: by this nominal strain or relative stress since the last kept row, at every corner of the
 #: driven path and at the end of every stage; the model's values at the rows between are
@@ -153,9 +161,13 @@ _KEPT_CACHE_SIZE = 256
 
 
 def _kept_rows(stage, start: np.ndarray, t_start: float, times: np.ndarray, max_dt: float,
-               p_min: float) -> np.ndarray:
+               p_min: float, ages: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Rows (of the stage's own) a fast replay drives to (see :data:`KEEP_STRAIN`), from the
-    targets ``start`` at ``t_start``.
+    targets ``start`` at ``t_start``, and the longest a driver step may last on the way to
+    each of them: ``max_dt``, plus :data:`TIME_SCALE_SHARE` of the time since the driven
+    quantities last changed (a corner, or a move by :data:`KEEP_STRAIN` / :data:`KEEP_STRESS`)
+    where the model's time scale ``ages`` (log-time creep, whose rate decays as
+    ``1 / (t_ref + t)`` after a change of load).
 
     They depend on the program and the model's time scale only, and a fit replays one
     program many times: they are cached (a row-by-row scan, a third of a fast replay's time
@@ -164,23 +176,23 @@ def _kept_rows(stage, start: np.ndarray, t_start: float, times: np.ndarray, max_
     table = np.asarray(stage.table, dtype=float)
     m = table.shape[0]
     if m <= 2:
-        return np.arange(m)
+        return np.arange(m), np.full(m, max_dt)
     kinds = np.array([c.kind == "stress" for c in stage.controls])
     key = hashlib.blake2b(b"|".join([
         table.tobytes(), np.asarray(start, dtype=float).tobytes(),
         np.asarray(times, dtype=float).tobytes(), kinds.tobytes(),
-        repr((float(t_start), float(max_dt), float(p_min))).encode()]),
+        repr((float(t_start), float(max_dt), float(p_min), bool(ages))).encode()]),
         digest_size=16).digest()
     hit = _kept_cache.get(key)
     if hit is None:
-        hit = _scan_kept_rows(table, kinds, start, t_start, times, max_dt, p_min)
+        hit = _scan_kept_rows(table, kinds, start, t_start, times, max_dt, p_min, ages)
         if len(_kept_cache) >= _KEPT_CACHE_SIZE:
             _kept_cache.pop(next(iter(_kept_cache)))
         _kept_cache[key] = hit
-    return hit.copy()
+    return hit[0].copy(), hit[1].copy()
 
 
-def _scan_kept_rows(table, kinds, start, t_start, times, max_dt, p_min) -> np.ndarray:
+def _scan_kept_rows(table, kinds, start, t_start, times, max_dt, p_min, ages=False):
     m = table.shape[0]
     path = np.vstack([start, table])
     t = np.concatenate([[t_start], times])
@@ -192,17 +204,23 @@ def _scan_kept_rows(table, kinds, start, t_start, times, max_dt, p_min) -> np.nd
     corner[:-1] = (bend > CORNER_TOLERANCE).any(axis=1)
     keep = np.zeros(m, dtype=bool)
     keep[-1] = True
+    allow = np.full(m, max_dt)
     ref = path[0]
-    t_ref = t[0]
+    t_ref = t_event = t[0]
     for r in range(m):
         x = path[r + 1]
         moved = np.where(kinds, np.abs(x - ref) / np.maximum(np.maximum(np.abs(x), np.abs(ref)),
                                                              p_min) / KEEP_STRESS,
                          np.abs(x - ref) / KEEP_STRAIN)
-        if keep[r] or corner[r] or moved.max() >= 1.0 or t[r + 1] - t_ref > max_dt:
+        if ages:
+            allow[r] = max_dt + TIME_SCALE_SHARE * (t_ref - t_event)
+        if keep[r] or corner[r] or moved.max() >= 1.0 or t[r + 1] - t_ref > allow[r]:
             keep[r] = True
             ref, t_ref = x, t[r + 1]
-    return np.flatnonzero(keep)
+            if corner[r] or moved.max() >= 1.0:  # the load changed: creep is young again
+                t_event = t[r + 1]
+    rows = np.flatnonzero(keep)
+    return rows, allow[rows]
 
 
 def _fast_replay(element, model, recording: Recording) -> Recording:
@@ -222,6 +240,7 @@ def _fast_replay(element, model, recording: Recording) -> Recording:
     prog, offsets = element.replay_program(rec)
     tau = getattr(model, "time_scale_s", None)
     max_dt = TIME_SCALE_SHARE * tau if tau is not None else math.inf
+    ages = AGING and tau is not None and bool(getattr(model, "time_scale_ages", False))
     t = rec.columns.get("time_s")
     times = np.asarray(t, dtype=float) if t is not None else np.arange(rec.n, dtype=float)
     stages = []
@@ -234,8 +253,8 @@ def _fast_replay(element, model, recording: Recording) -> Recording:
         kinds = [c.kind for c in stage.controls]
         if start is None:
             start = np.where(np.array(kinds) == "stress", s0.reshape(9)[element._FLAT], 0.0)
-        rows = _kept_rows(stage, start, times[a - 1], times[a:a + m], max_dt,
-                          element.P0_DEFAULT)
+        rows, allow = _kept_rows(stage, start, times[a - 1], times[a:a + m], max_dt,
+                                 element.P0_DEFAULT, ages)
         table = np.asarray(stage.table, dtype=float)[rows]
         fr = tuple(float(stage.row_fractions[r]) for r in rows[:-1]) + (1.0,)
         subs = element.auto_substeps(kinds, table, start, element.P0_DEFAULT,
@@ -245,8 +264,8 @@ def _fast_replay(element, model, recording: Recording) -> Recording:
             # rows whose coarse steps would outlast the model's time scale keep finer steps
             dt = np.diff(np.concatenate([[times[a - 1]], times[a + rows]]))
             exact = element.auto_substeps(kinds, table, start, element.P0_DEFAULT)
-            subs = tuple(int(max(s_, e_) if d_ / s_ > max_dt else s_)
-                         for s_, e_, d_ in zip(subs, exact, dt, strict=True))
+            subs = tuple(int(max(s_, e_) if d_ / s_ > a_ else s_)
+                         for s_, e_, d_, a_ in zip(subs, exact, dt, allow, strict=True))
         stages.append(dataclasses.replace(stage, row_fractions=fr, substeps=subs, table=table))
         kept_rows += (a + rows).tolist()
         start = np.asarray(stage.table, dtype=float)[-1]

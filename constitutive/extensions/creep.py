@@ -134,6 +134,11 @@ class Creep(ExtendedModel):
         steps keep them shorter than this."""
         return self.t_ref if self.C_alpha > 0.0 else None
 
+    #: the creep rate decays as ``1 / (t_ref + t)`` after a change of load: the time over
+    #: which the response changes grows with the time since (drivers that coarsen their steps
+    #: may lengthen them by a share of it)
+    time_scale_ages = True
+
     def own_state_variables(self):
         return {"aging_strain": ()}
 

@@ -102,6 +102,46 @@ def test_fast_replay_keeps_fine_steps_where_creep_is_fast(shear, t_ref, monkeypa
     assert rms_off() > 3e-3
 
 
+def test_fast_replay_lengthens_its_steps_as_a_creep_hold_ages(monkeypatch):
+    # log-time creep slows as 1 / (t_ref + t) after a change of load: in the holds of a
+    # laboratory oedometer the fast replay's steps may grow by a quarter of the time since.
+    # Measured on the lab benchmark's first creep case (4 x 2,000 rows, C_alpha 0.02,
+    # t_ref 1-10 s): 1.6-2.6 times fewer seconds per evaluation, RMS off the exact replay
+    # 1.0e-3 of the range at most (6.8e-4 with steps held to a quarter of t_ref)
+    from biomassfe.diagnose import replayer
+    from biomassfe.diagnose.synthetic import make_case
+    from biomassfe.lab.element import without_seating
+    from constitutive.extensions import extend
+
+    rec = without_seating(make_case("creep", 20161739, index=0).recordings[0])
+    assert rec.test == "oedometer"
+    m = extend(constitutive.model_class("hypoplastic")(START), "creep", C_alpha=0.02,
+               t_ref=10.0)
+    rp = ElementReplayer()
+    exact = rp.replay(m, rec)
+    calls = []
+    update = m.update
+
+    def counted(*a, **k):
+        calls.append(1)
+        return update(*a, **k)
+
+    monkeypatch.setattr(m, "update", counted)
+
+    def off_and_updates(aging):
+        monkeypatch.setattr(replayer, "AGING", aging)
+        calls.clear()
+        fast = rp.replay(m, rec, fast=True)
+        return max(float(np.sqrt(np.mean((fast.columns[c] - exact.columns[c]) ** 2)))
+                   / float(np.ptp(rec.columns[c])) for c in default_columns(rec)), len(calls)
+
+    off_aged, n_aged = off_and_updates(True)
+    off_fixed, n_fixed = off_and_updates(False)
+    # measured here: 3.3e-4 with 1,653 model updates against 3.1e-4 with 3,840
+    assert off_aged < 1e-3 and off_fixed < 1e-3
+    assert n_aged < 0.6 * n_fixed
+
+
 def test_clean_start_removes_first_row_noise():
     rec = run_program(constitutive.model_class("hypoplastic")(START),
                       programs.oedometer((20e3,), e0=1.2, stress_rate_Pa_per_s=20.0,
