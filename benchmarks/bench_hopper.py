@@ -73,15 +73,17 @@ def pilot(tmp: Path, ranks: int) -> dict:
     return s
 
 
-def report_pilot(s: dict, label: str) -> None:
+def report_cost(s: dict, label: str, simulated_s: float, phase: str = "discharge") -> None:
+    """Wall time, steps, cells and the cost per cell-step of one scenario run with its
+    breakdown, beside bench_solver's figure."""
     steps, cells = s["steps"], s["cells"]
     cell_steps = s["wall_s"] / s["cost_per_cell_step_s"]
     print(f"{label}: {s['wall_s']:.1f} s in the run ({s['process_wall_s']:.1f} s with start-up), "
-          f"{s['discharge_time_s']:.2f} s of discharge until '{s['stop_reason']}', {steps} "
+          f"{simulated_s:.2f} s of {phase} until '{s['stop_reason']}', {steps} "
           f"steps, {cells} cells at the start, {cell_steps / steps:.0f} on average")
     us = 1e6 * s["cost_per_cell_step_s"]
     print(f"  cost per cell-step {us:.2f} us ({us / SOLVER_BENCH_US:.2f} x bench_solver's "
-          f"{SOLVER_BENCH_US} us at 2e4 cells); q_m = {s['q_m_kg_s']:.3f} kg/s")
+          f"{SOLVER_BENCH_US} us at 2e4 cells)")
     parts = dict(s["timings_s"])
     parts["remeshing (checks, gmsh, transfer)"] = s["remesh_s"]
     parts["rest (sampling, stop rules, hooks, output)"] = s["wall_s"] - sum(parts.values())
@@ -90,6 +92,11 @@ def report_pilot(s: dict, label: str) -> None:
               f"{1e6 * v / cell_steps:6.3f} us/cell-step")
     print(f"  {s['remeshes']} remeshes, {1e3 * s['remesh_s'] / max(s['remeshes'], 1):.0f} ms "
           "each")
+
+
+def report_pilot(s: dict, label: str) -> None:
+    report_cost(s, label, s["discharge_time_s"])
+    print(f"  q_m = {s['q_m_kg_s']:.3f} kg/s")
 
 
 def main(argv=None) -> int:

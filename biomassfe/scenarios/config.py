@@ -248,7 +248,8 @@ class RampTable:
     gate_refinement: float = key(0.5, lo=0.0, hi=1.0, hi_open=False, unit="-",
                                  doc="element size at the gate as a fraction of cell_size")
     flow_stop_speed: float = key(0.005, lo=0.0, hi=1.0, unit="m/s", doc="the flow has stopped "
-                                 "when no node on the ramp moves faster than this")
+                                 "when the root-mean-square speed of the nodes on the ramp "
+                                 "stays below this for 0.2 s")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -3,9 +3,9 @@
 An experiment is built from a validated scenario and gives the runner
 (:func:`biomassfe.scenarios.runner.run`) its solver (``make_solver``, ``solver_kwargs``), its
 phases (``phases``, ``on_phase``), a recorder (``samples``, ``sample``, ``should_stop``), its
-results (``summary``, ``plot``, ``history_columns``, ``wall_segments``) and the state a
-checkpoint keeps (``state``, ``restore``, ``main_t0``). :class:`Experiment` holds what every one
-of them starts with: the material and the charging density.
+results (``summary``, ``summary_lines``, ``plot``, ``history_columns``, ``wall_segments``)
+and the state a checkpoint keeps (``state``, ``restore``, ``main_t0``). :class:`Experiment`
+holds what every one of them starts with: the material and the charging density.
 
 A recorder is a dataclass of lists, one entry per sample (a number, or an array for a
 profile), with ``t`` the sample time from the start of the measured phase. Checkpoints keep it
@@ -70,3 +70,9 @@ class Experiment:
         self.rho0 = self.material.particle_density / (1.0 + self.e0)
 
     rms_speed = staticmethod(rms_speed)
+
+    @staticmethod
+    def summary_lines(s: dict) -> list[str]:
+        """What ``biomassfe run`` prints of a finished run's ``summary.json`` (indented lines
+        under its header)."""
+        return [f"  mass balance {s['mass_balance_error']:.1e}"]

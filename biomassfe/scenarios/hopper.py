@@ -606,6 +606,28 @@ class HopperDischarge(Experiment):
         m = s.m_out[-1] if s.m_out else 0.0
         return {"m_t": f"{m:.3g} kg", "cells": solver.n_cells}
 
+    @staticmethod
+    def summary_lines(s: dict) -> list[str]:
+        lines = []
+        q, ref = s.get("q_m_kg_s"), s.get("eq_4_5_kg_s")
+        if q is not None:
+            t0, t1 = s["q_m_window_s"]
+            text = f"  q_m = {q:.3f} kg/s (steady window {t0:.2f}-{t1:.2f} s)"
+            if ref:
+                text += f"; Eq. 4.5: {ref:.3f} kg/s ({100 * (q / ref - 1):+.0f} %)"
+            lines.append(text)
+        lines.append(f"  arching: {'yes' if s.get('arching') else 'no'}; discharged "
+                     f"{s['discharged_kg']:.3g} kg of {s['charge_kg']:.3g} kg; mass balance "
+                     f"{s['mass_balance_error']:.1e}")
+        if s.get("mfi") is not None:
+            lines.append(f"  MFI = {s['mfi']:.2f} ({s['flow_pattern']})")
+        if s.get("heap_angle_deg") is not None:
+            lines.append(f"  residual heap angle {s['heap_angle_deg']:.1f} deg")
+        if s.get("effective_solid_q_m_kg_s") is not None:
+            lines.append(f"  effective solid flux {s['effective_solid_q_m_kg_s']:.3f} kg/s "
+                         f"(moisture {100 * s['moisture_content']:.1f} %)")
+        return lines
+
     def plot(self, folder, extras: dict, summary: dict) -> list:
         """The matplotlib plots of a finished run: m_t(t) with the steady window, the outlet
         profiles, the MFI map."""

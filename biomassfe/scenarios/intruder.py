@@ -242,6 +242,15 @@ class IntruderShear(Experiment):
                        "m_inside": "mass_kg", "kinetic_energy": "kinetic_energy_J"}
 
 
+    @staticmethod
+    def summary_lines(s: dict) -> list[str]:
+        w = s.get("weight_above_intruder_N")
+        return [f"  sigma_v = {s['preload_Pa'] / 1e3:g} kPa: peak force {s['peak_force_N']:.1f} N "
+                f"at u_y = {1e3 * s['peak_at_m']:.1f} mm, residual {s['residual_force_N']:.1f} N"
+                + ("" if not w else f" ({s['residual_over_weight']:.2f} x the weight above "
+                   f"the intruder, {w:.1f} N)"),
+                f"  mass balance {s['mass_balance_error']:.1e}"]
+
     def progress_figures(self, solver) -> dict:
         s = self.samples
         return {"u_y": f"{1e3 * (s.u[-1] if s.u else 0):.1f} mm",

@@ -13,9 +13,9 @@ which the thesis's measurements at the middle plane see least.
    gate closed (a rigid wall), until the material's root-mean-square speed is below
    ``run.settle_speed``.
 2. **Open** the gate (the wall is removed, as the thesis released the gate's constraints) and
-   let the material flow, remeshing as cells distort, until no node on the ramp moves faster
-   than ``ramp.flow_stop_speed`` (after the front has run down the ramp), or the box has run
-   empty, or ``run.discharge_time``.
+   let the material flow, remeshing as cells distort, until the root-mean-square speed of the
+   nodes on the ramp stays below ``ramp.flow_stop_speed`` for 0.2 s (after the front has moved),
+   or the box has run empty, or ``run.discharge_time``.
 
 Measured every ``run.record_every`` s, in ramp coordinates (s along the ramp from the gate's
 foot, n normal to it): the thickness h(s, t) and the top-surface velocity along the ramp
@@ -63,6 +63,7 @@ class RampSamples(Recorder):
     v: list = field(default_factory=list)          # (LAYERS + 1,) top velocity along the ramp
     front: list = field(default_factory=list)      # m, furthest material along the ramp
     v_max: list = field(default_factory=list)      # m/s, fastest node on the ramp
+    v_rms: list = field(default_factory=list)      # m/s, root-mean-square node speed on it
     m_off: list = field(default_factory=list)      # kg per m of width, left the ramp's end
     m_inside: list = field(default_factory=list)   # kg per m of width
     kinetic_energy: list = field(default_factory=list)
@@ -243,6 +244,8 @@ class RampFlow(Experiment):
         on_ramp = s_ > 0.0
         local = np.concatenate([hs, [s_.max() if len(s_) else -np.inf,
                                      speed[on_ramp].max() if on_ramp.any() else 0.0]])
+        sq = solver.dmesh.allreduce(np.array([float(np.sum(speed[on_ramp] ** 2)),
+                                              float(on_ramp.sum())]))
         comm = solver.comm
         if comm.size > 1:
             allrows = comm.allgather((local, vs))
@@ -261,6 +264,7 @@ class RampFlow(Experiment):
         smp.v.append(v)
         smp.front.append(float(max(local[-2], 0.0)))
         smp.v_max.append(float(local[-1]))
+        smp.v_rms.append(float(np.sqrt(sq[0] / sq[1])) if sq[1] > 0 else 0.0)
         smp.m_off.append(solver.discharged)
         smp.m_inside.append(solver.total_mass())
         smp.kinetic_energy.append(solver.kinetic_energy())
@@ -273,9 +277,11 @@ class RampFlow(Experiment):
         if s.m_inside[-1] < 0.01 * self._m0:
             return "empty"
         moved = front.max() > 0.2 * self.g.cell_size
-        # stopped: nothing on the ramp moves, for a tenth of a second
-        recent = np.asarray(s.t) >= s.t[-1] - 0.1
-        if moved and np.all(np.asarray(s.v_max)[recent] < self.g.flow_stop_speed):
+        # stopped: the material on the ramp is at rest, for a fifth of a second, but for the
+        # elastic waves of a deposit that has come to rest (a node or two of them reach a few
+        # mm/s with no damping): its root-mean-square speed, not its fastest node
+        recent = np.asarray(s.t) >= s.t[-1] - 0.2
+        if moved and np.all(np.asarray(s.v_rms)[recent] < self.g.flow_stop_speed):
             return "stopped"
         return None
 
@@ -360,9 +366,26 @@ class RampFlow(Experiment):
 
     # ------------------------------------------------------------------ reporting
     history_columns = {"t": "t_s", "front": "front_m", "v_max": "v_max_m_s",
-                       "m_off": "left_ramp_kg_per_m", "m_inside": "mass_kg_per_m",
-                       "kinetic_energy": "kinetic_energy_J_per_m"}
+                       "v_rms": "v_rms_m_s", "m_off": "left_ramp_kg_per_m",
+                       "m_inside": "mass_kg_per_m", "kinetic_energy": "kinetic_energy_J_per_m"}
 
+
+    @staticmethod
+    def summary_lines(s: dict) -> list[str]:
+        def mm(key):
+            return "-" if s.get(key) is None else f"{1e3 * s[key]:.0f} mm"
+
+        def num(key, fmt):
+            return "-" if s.get(key) is None else format(s[key], fmt)
+
+        return [f"  at x = {MIDDLE} m: h_std {mm('h_std_m')}, h_stop {mm('h_stop_m')}; top "
+                f"velocity {num('v_top_m_s', '.2f')} m/s, run-out {num('v_runout_m_s', '.2f')} "
+                f"m/s; Fr {num('froude', '.2f')}, h_std/h_stop {num('h_std_over_h_stop', '.2f')}",
+                f"  {s['flow_kind']} flow; surface angle after stopping "
+                f"{num('omega_deg', '.1f')} deg; {s['left_ramp_kg_per_m']:.3g} of "
+                f"{s['charge_kg_per_m']:.3g} kg/m left the ramp, "
+                f"{s['dilute_removed_kg_per_m']:.2g} removed as dilute; mass balance "
+                f"{s['mass_balance_error']:.1e}"]
 
     def progress_figures(self, solver) -> dict:
         s = self.samples

@@ -47,22 +47,27 @@ class RunFailed(RuntimeError):
         self.summary = summary
 
 
-def experiment(sc: Scenario):
-    """The experiment object of a scenario's kind."""
-    if sc.kind == "hopper":
+def experiment_class(kind: str, source=None):
+    """The experiment class of a scenario kind (hopper, ramp, intruder)."""
+    if kind == "hopper":
         from .hopper import HopperDischarge
 
-        return HopperDischarge(sc)
-    if sc.kind == "ramp":
+        return HopperDischarge
+    if kind == "ramp":
         from .ramp import RampFlow
 
-        return RampFlow(sc)
-    if sc.kind == "intruder":
+        return RampFlow
+    if kind == "intruder":
         from .intruder import IntruderShear
 
-        return IntruderShear(sc)
-    raise ScenarioError("geometry", sc.kind, "a scenario kind this version runs: hopper, "
-                        "ramp, intruder", sc.source or None)
+        return IntruderShear
+    raise ScenarioError("geometry", kind, "a scenario kind this version runs: hopper, "
+                        "ramp, intruder", source)
+
+
+def experiment(sc: Scenario):
+    """The experiment object of a scenario's kind."""
+    return experiment_class(sc.kind, sc.source or None)(sc)
 
 
 def prepare_folder(out: Path, *, resume: bool, overwrite: bool, comm=None) -> None:

@@ -1,6 +1,11 @@
-"""The inclined plane and the axial intruder shear test: their scenario keys and the steady
-part of a ramp's velocity record. (Reduced runs asserting their physics trends are not here
-yet: these two experiments are not validated against the thesis.)"""
+"""The inclined plane and the axial intruder shear test: their scenario keys, the steady part
+of a ramp's velocity record, and reduced runs (coarse cells, short travel) with their physics
+trends: the intruder's peak force rises with the preload and the residual force is bounded
+below by the weight above the intruder (thesis sec. 2.4.4, Fig. 2.8, 2.10); a flow down a
+29.5 deg ramp stops and leaves a layer thinner than the flowing one (sec. 5.3.1, 5.3.5:
+h_std / h_stop > 1); the stopping thickness falls as the ramp steepens (Fig. 5.5a, 5.6c: a
+known failure, marked). Mass is conserved to 0.5 % (the solver books what leaves the ramp or
+is removed as dilute)."""
 
 from __future__ import annotations
 
@@ -12,7 +17,7 @@ import pytest
 from biomassfe.scenarios import config
 from biomassfe.scenarios.config import ScenarioError
 from biomassfe.scenarios.ramp import plateau
-from biomassfe.scenarios.runner import experiment
+from biomassfe.scenarios.runner import RunFailed, experiment, experiment_class, run
 
 DEMOS = Path(__file__).resolve().parents[2] / "demos" / "scenarios"
 
@@ -38,3 +43,68 @@ def test_bad_rig_values_name_the_key(tmp_path, text, key):
     with pytest.raises(ScenarioError) as exc:
         experiment(config.load(p))
     assert exc.value.key == key and str(p) in str(exc.value)
+
+
+QUIET = ["output.render=false", "output.plots=false", "run.fields_every=0"]
+#: the intruder at 10 mm cells, 15 mm of travel (the peak comes at 3-5 mm)
+INTRUDER = QUIET + ["intruder.cell_size=0.01", "intruder.intrusion_m=0.015"]
+#: the ramp at 4 cm cells with 0.45 m of material in the box
+RAMP = QUIET + ["ramp.cell_size=0.04", "ramp.fill_height=0.45", "run.discharge_time=8"]
+
+
+def _run(tmp_path, name, scenario, sets):
+    sc = config.load(DEMOS / scenario, sets)
+    return run(sc, tmp_path / name, progress=False, quiet=True)
+
+
+@pytest.fixture(scope="module")
+def intruder_runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("intruder")
+    return {p: _run(tmp, f"p{p}", "intruder.toml", INTRUDER + [f"intruder.preload_Pa={p}"])
+            for p in (0.0, 7500.0)}
+
+
+def test_intruder_peak_force_rises_with_the_preload(intruder_runs):
+    loose, loaded = intruder_runs[0.0], intruder_runs[7500.0]
+    # Fig. 2.8, 2.10: the peak rises with sigma_v (0 -> 7.5 kPa); measured here 4.9 -> 8.2 N
+    assert loaded["peak_force_N"] > 1.3 * loose["peak_force_N"] > 0.0
+    for s in intruder_runs.values():
+        # the residual force cannot fall below the weight the intruder carries (Fig. 2.8)
+        assert s["residual_force_N"] >= 0.9 * s["weight_above_intruder_N"] > 0.0
+        assert s["peak_force_N"] > s["residual_force_N"]
+        assert 0.0 < s["peak_at_m"] < 0.015
+        assert abs(s["mass_balance_error"]) < 5e-3
+        u = np.asarray(s["force_curve"])[:, 0]
+        assert u[0] == pytest.approx(0.0, abs=1e-4) and u[-1] == pytest.approx(0.015, abs=1e-3)
+        text = "\n".join(experiment_class(s["kind"]).summary_lines(s))
+        assert f"peak force {s['peak_force_N']:.1f} N" in text
+
+
+@pytest.fixture(scope="module")
+def ramp_gentle(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("ramp"), "t29.5", "inclined_plane.toml",
+                RAMP + ["ramp.angle_deg=29.5"])
+
+
+def test_ramp_flow_stops_and_leaves_a_layer_thinner_than_the_flow(ramp_gentle):
+    s = ramp_gentle
+    assert s["stop_reason"] == "stopped", s["stop_reason"]
+    assert 0.0 < s["h_stop_m"] < s["h_std_m"]
+    assert s["h_std_over_h_stop"] > 1.0
+    assert s["v_top_m_s"] > 0.0 and s["v_runout_m_s"] > 0.0
+    assert s["froude"] == pytest.approx(s["v_top_m_s"] / np.sqrt(9.81 * s["h_std_m"]))
+    assert s["flow_kind"] in ("attenuating", "plane")
+    assert len(s["h_stop_profile_m"]) == 6
+    assert abs(s["mass_balance_error"]) < 5e-3
+    text = "\n".join(experiment_class(s["kind"]).summary_lines(s))
+    assert f"h_stop {1e3 * s['h_stop_m']:.0f} mm" in text
+
+
+@pytest.mark.xfail(strict=True, raises=(AssertionError, RunFailed), reason=(
+    "known defect: at 34 deg the coarse flow does not stop with a layer (the box runs empty, "
+    "or a cell's void ratio goes negative near the base); remeshing the thin, fast layer "
+    "rescaled the densities of the whole sample by up to x2.3 in one remesh"))
+def test_stopping_thickness_falls_as_the_ramp_steepens(ramp_gentle, tmp_path):
+    steep = _run(tmp_path, "t34", "inclined_plane.toml", RAMP + ["ramp.angle_deg=34"])
+    assert steep["stop_reason"] == "stopped"
+    assert 0.0 < steep["h_stop_m"] < ramp_gentle["h_stop_m"]
