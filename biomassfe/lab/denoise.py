@@ -27,10 +27,10 @@ within the noise of the recorded values elsewhere. It is found in three steps:
 
 Left as recorded: a channel of a recording without times that never reverses (monotonic: the
 model cannot ratchet on it, and without times the rows need not be equally spaced along the
-path, as in a digitised curve, so that their scatter is not noise), one whose noise is below :data:`MIN_RELATIVE_NOISE` of its range (a noise-free
-recording, or one written with ten digits) and one with fewer than ``element.NOISE_MIN_ROWS``
-rows. The results are cached (a fit replays the
-same recording hundreds of times).
+path, as in a digitised curve, so that their scatter is not noise), one whose noise is below
+:data:`MIN_RELATIVE_NOISE` of its range (a noise-free recording, or one written with ten
+digits) and one with fewer than ``element.NOISE_MIN_ROWS`` rows. The results are cached (a fit
+replays the same recording hundreds of times).
 """
 
 from __future__ import annotations
