@@ -180,18 +180,42 @@ def clean_loop(xy: np.ndarray, tags: np.ndarray, gap: float) -> tuple[np.ndarray
         worst = np.unravel_index(np.argmin(d), d.shape)
         if d[worst] >= gap:
             break
-        i = int(worst[0])
-        keep = np.ones(n, dtype=bool)
-        keep[i] = False
-        # segment i-1 now runs to vertex i+1 with the tag of the longer of the two it
-        # replaces (always the first one's would creep a wall's tag along a free surface by a
-        # segment at every remesh)
-        prev, nxt = (i - 1) % n, (i + 1) % n
-        if np.linalg.norm(xy[nxt] - xy[i]) > np.linalg.norm(xy[i] - xy[prev]):
-            tags = tags.copy()
-            tags[prev] = tags[i]
-        xy, tags = xy[keep], tags[keep]
+        xy, tags = _drop_vertex(xy, tags, int(worst[0]))
     return xy, tags
+
+
+def _drop_vertex(xy: np.ndarray, tags: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """The loop without vertex ``i``: segment i-1 now runs to vertex i+1 with the tag of the
+    longer of the two it replaces (always the first one's would creep a wall's tag along a
+    free surface by a segment at every remesh)."""
+    n = len(xy)
+    keep = np.ones(n, dtype=bool)
+    keep[i] = False
+    prev, nxt = (i - 1) % n, (i + 1) % n
+    if np.linalg.norm(xy[nxt] - xy[i]) > np.linalg.norm(xy[i] - xy[prev]):
+        tags = tags.copy()
+        tags[prev] = tags[i]
+    return xy[keep], tags[keep]
+
+
+def _part(xy: np.ndarray, tags: np.ndarray, other: np.ndarray,
+          gap: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Loop ``xy`` without its vertices inside loop ``other`` or closer than ``gap`` to it,
+    the one inside or nearest first, until the two keep ``gap`` apart (two bodies of material
+    that came into contact: the Lagrangian mesh has no contact, so one passes into the
+    other; the sliver given up is about ``gap`` times the contact's length). None when too
+    little of the loop is left."""
+    from matplotlib.path import Path as _Path
+
+    xy, tags = np.asarray(xy, float), np.asarray(tags)
+    inside_other = _Path(np.asarray(other, float))
+    while len(xy) > 3:
+        if _loop_distance(xy, other) >= gap:
+            return xy, tags
+        d = _segment_distances_to(xy, other)
+        d[inside_other.contains_points(xy)] = -1.0
+        xy, tags = _drop_vertex(xy, tags, int(np.argmin(d)))
+    return None
 
 
 def _loop_area(xy: np.ndarray) -> float:
@@ -295,23 +319,39 @@ def _segment_distances_to(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
     return np.linalg.norm(points[:, None, :] - closest, axis=2).min(axis=1)
 
 
+#: a body of material is a crumb :func:`separate_loops` may drop when its area is below this
+#: share of the other's
+CRUMB_SHARE = 0.1
+
+
 def separate_loops(polys: list, tags: list, gap: float) -> tuple[list, list]:
-    """Drop the smaller of two boundary loops that touch or come closer than ``gap``: a void
-    that has reached the boundary (the hole is filled) or a crumb of material that has come
-    off (it goes; the remesh's mass correction keeps the total). Loops that keep apart are
-    left alone."""
+    """Drop the smaller of two boundary loops that touch or come closer than ``gap`` where it
+    is a void that has reached the boundary (a hole, clockwise: it is filled) or a crumb of
+    material that has come off (under :data:`CRUMB_SHARE` of the other's area: it goes; the
+    remesh's mass correction keeps the total). Of two bodies of material that come close (the deposit on a
+    ramp and what is left in the box) the smaller gives up the vertices that reach into the
+    other or within ``gap`` of it (:func:`_part`): dropping it whole had removed half the
+    material at once. Loops that keep apart are left alone."""
     polys, tags = list(polys), list(tags)
     changed = True
     while changed and len(polys) > 1:
         changed = False
-        areas = [abs(_loop_area(np.asarray(p))) for p in polys]
+        signed = [_loop_area(np.asarray(p)) for p in polys]
+        areas = [abs(a) for a in signed]
         for i in range(len(polys)):
             for j in range(i + 1, len(polys)):
-                if _loop_distance(np.asarray(polys[i]), np.asarray(polys[j])) < gap:
-                    k = i if areas[i] < areas[j] else j
+                if _loop_distance(np.asarray(polys[i]), np.asarray(polys[j])) >= gap:
+                    continue
+                k, other = (i, j) if areas[i] < areas[j] else (j, i)
+                parted = None
+                if signed[k] > 0 and signed[other] > 0 and areas[k] >= CRUMB_SHARE * areas[other]:
+                    parted = _part(polys[k], tags[k], np.asarray(polys[other]), gap)
+                if parted is None:
                     del polys[k], tags[k]
-                    changed = True
-                    break
+                else:
+                    polys[k], tags[k] = parted
+                changed = True
+                break
             if changed:
                 break
     return polys, tags

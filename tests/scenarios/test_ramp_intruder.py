@@ -101,9 +101,10 @@ def test_ramp_flow_stops_and_leaves_a_layer_thinner_than_the_flow(ramp_gentle):
 
 
 @pytest.mark.xfail(strict=True, raises=(AssertionError, RunFailed), reason=(
-    "known defect: at 34 deg the coarse flow does not stop with a layer (the box runs empty, "
-    "or a cell's void ratio goes negative near the base); remeshing the thin, fast layer "
-    "rescaled the densities of the whole sample by up to x2.3 in one remesh"))
+    "known defect: at 34 deg the coarse flow does not stop with a layer (a cell's void ratio "
+    "goes negative near the base, or the box runs empty): remeshing the thin, fast layer "
+    "changes its area (boundary cleaning cuts tongues, closes folds) and the global mass "
+    "correction rescales the densities of the whole sample, by x0.5-x2.5 in one remesh"))
 def test_stopping_thickness_falls_as_the_ramp_steepens(ramp_gentle, tmp_path):
     steep = _run(tmp_path, "t34", "inclined_plane.toml", RAMP + ["ramp.angle_deg=34"])
     assert steep["stop_reason"] == "stopped"

@@ -42,3 +42,25 @@ def test_a_loop_touching_another_is_dropped_the_larger_kept():
     assert len(polys) == 2
     assert any(np.array_equal(p, big) for p in polys)
     assert any(np.array_equal(p, far) for p in polys)
+
+
+def test_two_bodies_that_touch_are_both_kept_the_smaller_parted():
+    """The deposit on a ramp and what is left in the box came within the gap of each other:
+    dropping the smaller had removed 49 % of the material in one remesh."""
+    from biomassfe.solver.remesh import _loop_area, _loop_distance, separate_loops
+
+    def square(x0, y0, x1, y1, n):  # counter-clockwise, n vertices a side (a mesh's boundary)
+        s = np.linspace(0.0, 1.0, n, endpoint=False)[:, None]
+        c = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        return np.vstack([c[k] + s * (c[(k + 1) % 4] - c[k]) for k in range(4)])
+
+    a = square(0.0, 0.0, 1.0, 1.0, 20)
+    b = square(0.995, 0.1, 1.9, 0.9, 18)  # a little smaller, 5 mm inside a's right side
+    gap = 0.02
+    polys, tags = separate_loops([b, a], [np.arange(len(b)), np.arange(len(a))], gap=gap)
+    assert len(polys) == 2
+    assert any(np.array_equal(p, a) for p in polys)
+    parted = next(p for p in polys if not np.array_equal(p, a))
+    assert _loop_distance(parted, a) >= gap
+    # it gave up a strip of about one boundary segment along the contact, not itself
+    assert 0.9 * _loop_area(b) < _loop_area(parted) < _loop_area(b)
