@@ -34,7 +34,11 @@ samples (a raw error of 1e-5 to 1e-3 for cell-wise random data, zero for uniform
 is recovered from it. With ``conservative="global"`` (default) the new solid fractions are then
 scaled by ``M_before / M_after_raw`` so that the total mass is kept to round-off whatever the
 domains (a new mesh reaching past the old boundary spreads the old mass over it); the factor
-is reported in :class:`TransferReport` and logged. The solver's fixed cell masses (see
+is reported in :class:`TransferReport` and logged. With ``conservative="local"`` (overlaps only)
+each old cell hands its mass to the new cells overlapping it instead, in proportion to the
+overlap: the total is kept exactly and a change of the domain stays where it happened (a new
+cell's part beyond the old boundary holds nothing; what a new boundary cut off goes into the
+cells beside the cut, :class:`_LocalRemap`). The solver's fixed cell masses (see
 :mod:`biomassfe.fem.mass`), if passed, are transferred the same way as the density ``m_e / V_e``
 and corrected to the same total.
 """
@@ -816,10 +820,72 @@ class _Averager:
         return out.reshape((self.pairs.n_tgt, *values.shape[1:])).astype(values.dtype)
 
 
+#: with ``conservative="local"``, the share of its nearest old cell's density a new cell wholly
+#: outside the old domain gets (a void the remesh closed holds next to no material)
+UNCOVERED_SHARE = 1e-3
+#: with ``conservative="local"``, how much denser than the densest old cell a new cell may get
+#: from the material cut off beside it
+LOCAL_CAP = 0.1
+
+
+class _LocalRemap:
+    """``conservative="local"``: an extensive quantity of the old cells (mass, solid volume)
+    handed to the new cells. Each old cell gives its whole amount to the new cells that
+    overlap it, in proportion to the overlap, so the total is kept exactly and a change of
+    the domain stays where it happened: the material of a tongue or a fold the new boundary
+    cut off goes into the new cells beside it, and the part of a new cell beyond the old
+    boundary (a crack or a notch it closed) holds nothing. An old cell no new cell overlaps
+    (a crumb left out) gives its amount to the new cell nearest to its centroid; a new cell
+    wholly outside the old domain gets :data:`UNCOVERED_SHARE` of its nearest old cell's
+    density (next to nothing, so that its void ratio is defined)."""
+
+    def __init__(self, old_mesh, new_mesh, pairs: _Pairs, fallback, v_old, v_new):
+        real = ~np.asarray(fallback, dtype=bool)
+        self.tgt, self.src, w = pairs.tgt[real], pairs.src[real], pairs.w[real]
+        self.n_new = new_mesh.n_cells
+        covered = np.bincount(self.src, weights=w, minlength=old_mesh.n_cells)
+        self.share = w / covered[self.src]
+        self.gone = np.flatnonzero(covered <= 0.0)
+        self.home = np.empty(0, dtype=np.int64)
+        if len(self.gone):
+            centre = old_mesh.points[old_mesh.cells[self.gone]].mean(axis=1)
+            self.home = PointLocator(new_mesh.points, new_mesh.cells)(centre).cell
+        self.empty_tgt = pairs.tgt[~real]
+        self.empty_src = pairs.src[~real]
+        self.v_old, self.v_new = np.asarray(v_old), np.asarray(v_new)
+
+    def __call__(self, amount: np.ndarray) -> np.ndarray:
+        amount = np.asarray(amount, dtype=float)
+        out = np.bincount(self.tgt, weights=self.share * amount[self.src],
+                          minlength=self.n_new)
+        np.add.at(out, self.home, amount[self.gone])
+        floor = UNCOVERED_SHARE * amount[self.empty_src] / self.v_old[self.empty_src]
+        np.add.at(out, self.empty_tgt, floor * self.v_new[self.empty_tgt])
+        return out
+
+    def cap(self, amount: np.ndarray, densest: float) -> np.ndarray:
+        """``amount`` (per new cell) with no cell more than :data:`LOCAL_CAP` denser than
+        ``densest``, the densest old cell's amount per volume: the excess of a cell that
+        received a large cut-off part goes to the others in proportion to what they hold."""
+        amount = np.array(amount, dtype=float)
+        limit = (1.0 + LOCAL_CAP) * densest * self.v_new
+        for _ in range(8):
+            over = amount > limit
+            if not over.any():
+                break
+            excess = float((amount[over] - limit[over]).sum())
+            amount[over] = limit[over]
+            free = ~over
+            amount[free] *= 1.0 + excess / max(float(amount[free].sum()), 1e-300)
+        return amount
+
+
 def _overlap_pairs(
     old_mesh: TriMesh, new_mesh: TriMesh, locator: PointLocator, depth: float
-) -> tuple[_Pairs, float]:
-    """Pairs of overlapping cells weighted by the overlap volume; and the uncovered fraction."""
+) -> tuple[_Pairs, float, np.ndarray]:
+    """Pairs of overlapping cells weighted by the overlap volume; the uncovered fraction; and
+    which pairs stand in for an overlap (a new cell wholly outside the old domain takes the
+    nearest old cell's state)."""
     tgt, src, area, mom = _overlaps(
         locator.points,
         locator.cells,
@@ -845,7 +911,7 @@ def _overlap_pairs(
         w = w.copy()
         src[lost] = locator(centre).cell
         w[lost] = v_new[tgt[lost]]
-    return _Pairs(tgt, src, w, new_mesh.n_cells), uncovered
+    return _Pairs(tgt, src, w, new_mesh.n_cells), uncovered, lost
 
 
 def transfer_cell_state(
@@ -856,7 +922,7 @@ def transfer_cell_state(
     *,
     particle_density: float = 1.0,
     cell_mass: np.ndarray | None = None,
-    conservative: Literal["global", "none"] = "global",
+    conservative: Literal["global", "local", "none"] = "global",
     method: Literal["auto", "overlap", "sample"] = "auto",
     quadrature: Quadrature = CENTROID,
     new_quadrature: Quadrature | None = None,
@@ -882,9 +948,11 @@ def transfer_cell_state(
     cell_mass : (n_old_cells,) float array_like, optional
         The solver's fixed cell masses [kg]; transferred as the density ``m_e / V_e`` and
         returned for the new cells.
-    conservative : {"global", "none"}
+    conservative : {"global", "local", "none"}
         ``"global"``: scale the new densities (solid fractions, cell masses) so the total mass
-        equals the old one; ``"none"``: keep the raw averages.
+        equals the old one; ``"local"`` (``method="overlap"`` only): each old cell's mass goes
+        to the new cells that overlap it, in proportion to the overlap (:func:`_local_remap`);
+        ``"none"``: keep the raw averages.
     method : {"auto", "overlap", "sample"}
         ``"overlap"``: weights are the exact volumes of the intersections of each new cell with
         the old cells (clipped on the fly, nothing stored), so the raw mass is kept to round-off
@@ -916,8 +984,8 @@ def transfer_cell_state(
         For a state that does not match ``declared`` or the mesh, an unknown option, a cell of
         non-positive area, a non-positive new density, or a non-finite result.
     """
-    if conservative not in ("global", "none"):
-        raise ValueError(f"conservative = {conservative!r}; allowed: 'global', 'none'")
+    if conservative not in ("global", "local", "none"):
+        raise ValueError(f"conservative = {conservative!r}; allowed: 'global', 'local', 'none'")
     if method not in ("auto", "overlap", "sample"):
         raise ValueError(f"method = {method!r}; allowed: 'auto', 'overlap', 'sample'")
     if old_mesh.axisymmetric != new_mesh.axisymmetric:
@@ -932,6 +1000,8 @@ def transfer_cell_state(
         method = "overlap" if nq_old == nq_new == 1 else "sample"
     if method == "overlap" and not nq_old == nq_new == 1:
         raise ValueError("method='overlap' needs one point per cell on both meshes")
+    if conservative == "local" and method != "overlap":
+        raise ValueError("conservative='local' needs method='overlap' (one point per cell)")
     n_old = old_mesh.n_cells * nq_old
     if set(state.fields) != set(declared):
         raise ValueError(
@@ -946,8 +1016,9 @@ def transfer_cell_state(
             )
     loc = locator or PointLocator(old_mesh.points, old_mesh.cells)
 
+    fallback = None
     if method == "overlap":
-        pairs, uncovered = _overlap_pairs(old_mesh, new_mesh, loc, depth)
+        pairs, uncovered, fallback = _overlap_pairs(old_mesh, new_mesh, loc, depth)
         where = loc(new_mesh.points)
     else:
         pairs, uncovered, where = _sample_pairs(
@@ -973,7 +1044,11 @@ def transfer_cell_state(
     if VOID_RATIO in declared:
         v_old = _qp_volumes(old_mesh, q_old, depth).reshape(-1)
         phi_old = 1.0 / (1.0 + np.asarray(state.fields[VOID_RATIO], dtype=float))
-        phi_new = avg.mean(phi_old)
+        if conservative == "local":
+            remap = _LocalRemap(old_mesh, new_mesh, pairs, fallback, v_old, v_new)
+            phi_new = remap.cap(remap(phi_old * v_old), float(phi_old.max())) / v_new
+        else:
+            phi_new = avg.mean(phi_old)
         before, raw = rho_p * float(phi_old @ v_old), rho_p * float(phi_new @ v_new)
         fac = before / raw if conservative == "global" else 1.0
         phi_new *= fac
@@ -990,7 +1065,14 @@ def transfer_cell_state(
             raise ValueError(f"cell_mass: shape {m_old.shape}; expected ({old_mesh.n_cells},)")
         rho_old = m_old / _qp_volumes(old_mesh, CENTROID, depth).reshape(-1)
         cell_avg = avg if nq_old == nq_new == 1 else _Averager(pairs.coarsen(nq_new, nq_old))
-        new_mass = cell_avg.mean(rho_old) * _qp_volumes(new_mesh, CENTROID, depth).reshape(-1)
+        v_cell = _qp_volumes(new_mesh, CENTROID, depth).reshape(-1)
+        if conservative == "local":
+            if VOID_RATIO not in declared:
+                remap = _LocalRemap(old_mesh, new_mesh, pairs, fallback,
+                                    _qp_volumes(old_mesh, CENTROID, depth).reshape(-1), v_cell)
+            new_mass = remap.cap(remap(m_old), float(rho_old.max()))
+        else:
+            new_mass = cell_avg.mean(rho_old) * v_cell
         before, raw = float(m_old.sum()), float(new_mass.sum())
         fac = before / raw if conservative == "global" else 1.0
         new_mass *= fac

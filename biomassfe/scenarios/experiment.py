@@ -56,6 +56,9 @@ class Experiment:
 
     kind = ""
     mirror = False
+    #: a remesh keeps the mass cell by cell (:class:`biomassfe.solver.Remesher`'s
+    #: ``local_mass``), not by one factor over the whole sample
+    remesh_local_mass = True
 
     def __init__(self, sc):
         if sc.kind != self.kind:

@@ -92,6 +92,9 @@ class HopperDischarge(Experiment):
     """
 
     kind = "hopper"
+    #: the hopper studies of docs/hopper.md were measured with the global factor; it moves the
+    #: pilot hopper's q_m by 6 % (4.05 -> 4.28 kg/s, cell by cell), to be rerun before it changes
+    remesh_local_mass = False
 
     def __init__(self, sc: Scenario):
         super().__init__(sc)

@@ -221,7 +221,8 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
         solver = exp.make_solver(failure, comm=comm)
     cells0 = int(solver.dmesh.allreduce(solver.n_cells))
     remesher = Remesher(min_angle_deg=r.remesh_min_angle_deg,
-                        check_every=max(1, r.remesh_check_every), on_failure="skip")
+                        check_every=max(1, r.remesh_check_every), on_failure="skip",
+                        local_mass=exp.remesh_local_mass)
     fields = FieldWriter(out / "fields", r.fields_every) if r.fields_every > 0 else None
     ckpt = _Checkpointer(out, exp, r.checkpoint_every)
     stop_reason = "time"
@@ -369,7 +370,8 @@ def _recover(exp, solver, exc, failure: Path, comm, remesher, r):
     new = restart(exc.snapshot, exp.material.model, comm=comm, **kwargs)
     try:
         h = new.dmesh.trimesh.h
-        remesh(new, h, None, 0.02 * (h or new.h_median), True, remesher.min_gap)
+        remesh(new, h, None, 0.02 * (h or new.h_median), True, remesher.min_gap,
+               local_mass=remesher.local_mass)
     except Exception as err:  # a remesh that cannot be made now: go on on the snapshot's mesh
         if comm.rank == 0:
             print(f"recovery: no remesh ({err})", file=sys.stderr)

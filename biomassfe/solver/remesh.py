@@ -328,10 +328,10 @@ def separate_loops(polys: list, tags: list, gap: float) -> tuple[list, list]:
     """Drop the smaller of two boundary loops that touch or come closer than ``gap`` where it
     is a void that has reached the boundary (a hole, clockwise: it is filled) or a crumb of
     material that has come off (under :data:`CRUMB_SHARE` of the other's area: it goes; the
-    remesh's mass correction keeps the total). Of two bodies of material that come close (the deposit on a
-    ramp and what is left in the box) the smaller gives up the vertices that reach into the
-    other or within ``gap`` of it (:func:`_part`): dropping it whole had removed half the
-    material at once. Loops that keep apart are left alone."""
+    remesh's mass correction keeps the total). Of two bodies of material that come close (the
+    deposit on a ramp and what is left in the box) the smaller gives up the vertices that reach
+    into the other or within ``gap`` of it (:func:`_part`): dropping it whole had removed half
+    the material at once. Loops that keep apart are left alone."""
     polys, tags = list(polys), list(tags)
     changed = True
     while changed and len(polys) > 1:
@@ -400,13 +400,15 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
 
 def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.0,
            conserve_mass: bool = True, min_gap: float = 0.05,
-           smoothing: int | None = None) -> RemeshReport:
+           smoothing: int | None = None, local_mass: bool = False) -> RemeshReport:
     """Remesh ``solver``'s current material domain and transfer its state (collective).
 
     ``min_gap`` (in units of ``h``): if the boundary folds onto itself or the new mesh has a
     cell thinner than this, boundary features thinner than it are cut off
     (:func:`clean_loop`); ``simplify_tol`` in m and ``smoothing`` (gmsh smoothing passes), see
-    :func:`meshes.mesh_polygon`.
+    :func:`meshes.mesh_polygon`. ``local_mass``: keep the mass cell by cell
+    (``conservative="local"`` of :func:`~biomassfe.fem.transfer.transfer_cell_state`: each old
+    cell's mass goes to the new cells overlapping it) instead of by one global factor.
     """
     from biomassfe.fem.distributed import DistributedMesh
 
@@ -447,7 +449,8 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
         moved = transfer_cell_state(
             old, new, old_state, solver.model.state_variables(),
             particle_density=float(getattr(solver.model.params, "particle_density", 1.0)),
-            cell_mass=merged["mass"], conservative="global" if conserve_mass else "none",
+            cell_mass=merged["mass"],
+            conservative=("local" if local_mass else "global") if conserve_mass else "none",
             depth=solver.depth, locator=locator)
         v_new = transfer_nodal(old, new, {"v": v[used]}, locator=locator)["v"]
         report = moved.report
@@ -494,6 +497,11 @@ class Remesher:
             dropped (default ``0.02 h``), so that the boundary does not accumulate vertices;
             the net area change of a loop stays within ``simplify_tol * h / 4``.
         conserve_mass: rescale the transferred masses to the old total (module docstring).
+        local_mass: keep the mass cell by cell instead (:func:`remesh`): where a thin, fast
+            layer is remeshed (a flow down a ramp) the cleaning of its boundary changes its
+            area by up to a third in one remesh, and the one global factor then compacted or
+            loosened the whole sample (x0.25-x2.5 in one remesh, past the grains' density
+            after a few hundred).
         min_gap: cut off boundary features thinner than this many ``h`` when they would
             leave slivers (:func:`remesh`).
         smoothing: gmsh smoothing passes of each new mesh (None: the generators' 2). 0 saves a
@@ -517,6 +525,7 @@ class Remesher:
     refine: tuple | None = None
     simplify_tol: float | None = None
     conserve_mass: bool = True
+    local_mass: bool = False
     min_gap: float = 0.05
     smoothing: int | None = None
     on_failure: str = "raise"
@@ -548,7 +557,7 @@ class Remesher:
             h if h is not None else solver.h_median)
         try:
             report = remesh(solver, h, self.refine, tol, self.conserve_mass, self.min_gap,
-                            self.smoothing)
+                            self.smoothing, self.local_mass)
         except meshes.GeometryError as exc:
             if self.on_failure != "skip":
                 raise

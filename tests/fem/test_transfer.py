@@ -383,6 +383,59 @@ def test_new_domain_larger_than_old():
     assert np.allclose(v[top, 1], 2.0, rtol=0, atol=1e-12)  # projected onto the old top
 
 
+def _masses(mesh, rho):
+    return rho * mesh.cell_areas()
+
+
+@pytest.mark.parametrize("top_new", [2.1, 1.997])
+def test_local_conservation_keeps_each_cells_mass_where_the_domain_changed(top_new):
+    """A remesh whose boundary moved (closed a crack: the new domain reaches 0.1 m past the
+    old top; cut a tongue: it ends 3 mm below it). ``"global"`` rescales every cell of the
+    column by the same factor; ``"local"`` keeps the mass exactly and the change where it
+    happened: the band past the old top holds (next to) nothing, the material cut off goes
+    into the cells beside the cut, no more than LOCAL_CAP denser (the rest spills over)."""
+    from biomassfe.fem.transfer import LOCAL_CAP, UNCOVERED_SHARE
+
+    old = meshes.column(1.0, 2.0, 0.05)
+    new = meshes.column(1.0, top_new, 0.05)
+    sig = np.diag([-1e3, -2e3, -1.5e3])
+    e0, rho_p = 0.8, 430.0
+    m_old = _masses(old, rho_p / (1 + e0))
+    res = {c: transfer_cell_state(old, new, _state(old.n_cells, sig, e0), DECLARED,
+                                  particle_density=rho_p, cell_mass=m_old, conservative=c)
+           for c in ("global", "local")}
+    y = new.points[new.cells].mean(axis=1)[:, 1]
+    far = y < 1.8
+    loc, glob = res["local"], res["global"]
+    # the global factor moves every cell; the local remap leaves the cells away from the
+    # change as they were (past the old top) or moves them by what the cap spills over from
+    # the cells beside a cut (a cell that lost its top 3 mm of 5 cm packs it into the rest)
+    moved_global = np.abs(glob.state.void_ratio[far] - e0).min()
+    moved_local = np.abs(loc.state.void_ratio[far] - e0).max()
+    assert moved_global > 1e-3
+    if top_new > 2.0:
+        assert moved_local < 1e-12
+        assert np.allclose(loc.cell_mass[far], _masses(new, rho_p / (1 + e0))[far], rtol=1e-12)
+    else:
+        assert moved_local < 0.3 * moved_global
+    assert np.allclose(loc.state.stress, sig, rtol=0, atol=1e-9)
+    phi = 1.0 / (1.0 + loc.state.void_ratio)
+    solid = float(phi @ new.cell_areas()) * rho_p
+    if top_new > 2.0:  # past the old top: next to no material there, the mass kept
+        beyond = new.points[new.cells][:, :, 1].min(axis=1) >= 2.0 - 1e-12  # wholly past it
+        assert np.all(phi[beyond] <= 1.0001 * UNCOVERED_SHARE / (1 + e0))
+        extra = UNCOVERED_SHARE * 0.1 / 2.0  # what the empty band's floor adds
+        assert loc.cell_mass.sum() == pytest.approx(m_old.sum(), rel=1.01 * extra)
+        assert solid == pytest.approx(m_old.sum(), rel=1.01 * extra)
+    else:  # cut: the mass kept to round-off, the cells beside the cut denser
+        assert loc.cell_mass.sum() == pytest.approx(m_old.sum(), rel=1e-12)
+        assert solid == pytest.approx(m_old.sum(), rel=1e-12)
+        top = y > 1.9
+        assert phi[top].max() > 1.001 / (1 + e0)
+        assert phi.max() <= (1 + LOCAL_CAP) / (1 + e0) * (1 + 1e-12)
+    assert loc.report.correction == 1.0
+
+
 # --------------------------------------------------------------------------- options, errors
 def test_several_points_per_cell_and_sample_rules(sheared_column):
     """A 3-point state layout: constants exact, mass corrected; finer samples drift less."""
@@ -439,7 +492,7 @@ def test_bad_inputs_are_refused(sheared_column):
     with pytest.raises(ValueError, match="declares"):
         transfer_cell_state(old, new, st, {"stress": (3, 3), "void_ratio": ()})
     with pytest.raises(ValueError, match="conservative"):
-        transfer_cell_state(old, new, st, DECLARED, conservative="local")
+        transfer_cell_state(old, new, st, DECLARED, conservative="exact")
     with pytest.raises(ValueError, match="shape"):
         transfer_cell_state(old, new, st.take(slice(0, 10)), DECLARED)
     with pytest.raises(ValueError, match="shape"):

@@ -3,9 +3,8 @@ of a ramp's velocity record, and reduced runs (coarse cells, short travel) with 
 trends: the intruder's peak force rises with the preload and the residual force is bounded
 below by the weight above the intruder (thesis sec. 2.4.4, Fig. 2.8, 2.10); a flow down a
 29.5 deg ramp stops and leaves a layer thinner than the flowing one (sec. 5.3.1, 5.3.5:
-h_std / h_stop > 1); the stopping thickness falls as the ramp steepens (Fig. 5.5a, 5.6c: a
-known failure, marked). Mass is conserved to 0.5 % (the solver books what leaves the ramp or
-is removed as dilute)."""
+h_std / h_stop > 1); the stopping thickness falls as the ramp steepens (Fig. 5.5a, 5.6c).
+Mass is conserved to 0.5 % (the solver books what leaves the ramp or is removed as dilute)."""
 
 from __future__ import annotations
 
@@ -17,7 +16,7 @@ import pytest
 from biomassfe.scenarios import config
 from biomassfe.scenarios.config import ScenarioError
 from biomassfe.scenarios.ramp import plateau
-from biomassfe.scenarios.runner import RunFailed, experiment, experiment_class, run
+from biomassfe.scenarios.runner import experiment, experiment_class, run
 
 DEMOS = Path(__file__).resolve().parents[2] / "demos" / "scenarios"
 
@@ -49,7 +48,7 @@ QUIET = ["output.render=false", "output.plots=false", "run.fields_every=0"]
 #: the intruder at 10 mm cells, 15 mm of travel (the peak comes at 3-5 mm)
 INTRUDER = QUIET + ["intruder.cell_size=0.01", "intruder.intrusion_m=0.015"]
 #: the ramp at 4 cm cells with 0.45 m of material in the box
-RAMP = QUIET + ["ramp.cell_size=0.04", "ramp.fill_height=0.45", "run.discharge_time=8"]
+RAMP = QUIET + ["ramp.cell_size=0.04", "ramp.fill_height=0.45", "run.discharge_time=14"]
 
 
 def _run(tmp_path, name, scenario, sets):
@@ -100,12 +99,10 @@ def test_ramp_flow_stops_and_leaves_a_layer_thinner_than_the_flow(ramp_gentle):
     assert f"h_stop {1e3 * s['h_stop_m']:.0f} mm" in text
 
 
-@pytest.mark.xfail(strict=True, raises=(AssertionError, RunFailed), reason=(
-    "known defect: at 34 deg the coarse flow does not stop with a layer (a cell's void ratio "
-    "goes negative near the base, or the box runs empty): remeshing the thin, fast layer "
-    "changes its area (boundary cleaning cuts tongues, closes folds) and the global mass "
-    "correction rescales the densities of the whole sample, by x0.5-x2.5 in one remesh"))
 def test_stopping_thickness_falls_as_the_ramp_steepens(ramp_gentle, tmp_path):
+    # measured: 61 mm at 29.5 deg, 21 mm at 34 deg (4 cm cells; a remesh that kept the mass
+    # by one global factor crashed at 34 deg, a cell compacted to a negative void ratio)
     steep = _run(tmp_path, "t34", "inclined_plane.toml", RAMP + ["ramp.angle_deg=34"])
     assert steep["stop_reason"] == "stopped"
-    assert 0.0 < steep["h_stop_m"] < ramp_gentle["h_stop_m"]
+    assert 0.0 < steep["h_stop_m"] < 0.7 * ramp_gentle["h_stop_m"]
+    assert abs(steep["mass_balance_error"]) < 5e-3
