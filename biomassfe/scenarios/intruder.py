@@ -13,8 +13,10 @@ has a hole of radius 50.8 mm filled by a piston, the intruder. Phases:
 4. **intrude**: the piston moves up at ``intruder_speed`` to ``intrusion_m`` (40 mm); the force
    the material exerts on it is recorded against its travel u_y.
 
-Walls (container, base, intruder) have Coulomb friction of 15 deg (sec. 2.4.3); the fixed ring
-holds the top's vertical velocity (it "fits loosely", so it is frictionless across).
+Walls (container, base, intruder: its face and the side that rises out of the hole into the
+material) have Coulomb friction of 15 deg (sec. 2.4.3); the force on the intruder is that on
+both. The fixed ring holds the top's vertical velocity (it "fits loosely", so it is
+frictionless across).
 
 The test's 10 mm/min is quasi-static; the G-B model is rate independent, so the intruder runs
 faster (``intruder_speed``, 20 mm/s by default: 2 s for 40 mm instead of 4 min) where the
@@ -117,6 +119,12 @@ class IntruderShear(Experiment):
                  RigidWall(mw["base"], name="base", friction_deg=phi),
                  RigidWall(mw["intruder"], name="intruder", friction_deg=phi,
                            velocity=self._intruder_velocity),
+                 # the piston's side, which rises out of the hole into the material: without it
+                 # the material beside the intruder's edge flowed in under the piston's face
+                 RigidWall(meshes.Wall((g.intruder_radius, 0.0),
+                                       (g.intruder_radius, -g.intrusion_m - g.cell_size)),
+                           name="intruder_side", friction_deg=phi,
+                           velocity=self._intruder_velocity),
                  # nodes that reach the axis from elsewhere stay on its side too
                  RigidWall(meshes.Wall((0.0, top), (0.0, -1.0)), name="axis_wall")]
         fixes = [Fix(("axis",), x=0.0, name="axis"),
@@ -200,7 +208,9 @@ class IntruderShear(Experiment):
         t = solver.t - self.t_intrude
         s.t.append(t)
         s.u.append(self.g.intruder_speed * t)
-        s.force.append(-float(solver.reactions.get("intruder", np.zeros(2))[1]))
+        # the load cell carries the face and the side's friction
+        s.force.append(-float(sum(solver.reactions.get(k, np.zeros(2))[1]
+                                  for k in ("intruder", "intruder_side"))))
         centre = solver.active & solver.owned & (solver.x[:, 0] < self.g.intruder_radius)
         top = float(solver.x[centre, 1].max()) if centre.any() else -np.inf
         s.top.append(float(solver.dmesh.allreduce(top, "max")))
