@@ -30,6 +30,18 @@ def test_every_shipped_scenario_is_valid_and_round_trips(path):
     resolve_material(sc)  # the parameter set and overrides exist
 
 
+@pytest.mark.parametrize("path", sorted(DEMOS.glob("sweep_*.toml")), ids=lambda p: p.name)
+def test_every_shipped_sweep_is_valid_and_charts_what_its_cases_report(path):
+    from biomassfe.scenarios.sweep import TABLE_FIELDS, load
+
+    sw = load(path)  # validates every case
+    assert sw.cases
+    for ch in sw.charts:
+        for key in (ch.get("x"), ch.get("y")):
+            if key is not None and "." not in key:  # a summary number, not a scenario key
+                assert key in TABLE_FIELDS, (path.name, key)
+
+
 def test_unknown_key_names_file_key_and_the_allowed_keys(tmp_path):
     p = _write(tmp_path, "[hopper]\noutlet_widht = 0.04\n")
     with pytest.raises(ScenarioError) as exc:
