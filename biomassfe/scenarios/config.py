@@ -273,7 +273,7 @@ class IntruderTable:
                              "up (40 mm)")
     intruder_speed: float = key(0.02, lo=0.0, hi=1.0, unit="m/s", doc="intruder speed; the "
                                 "test's 10 mm/min is quasi-static, and docs/intruder.md shows "
-                                "the force does not change at this speed")
+                                "the peak force does not change at this speed")
     wall_friction_deg: float = key(15.0, lo=0.0, hi=90.0, lo_open=False, unit="deg",
                                    doc="friction of the container, base, lid ring and intruder "
                                    "(15 deg, sec. 2.4.3)")

@@ -19,8 +19,9 @@ both. The fixed ring holds the top's vertical velocity (it "fits loosely", so it
 frictionless across).
 
 The test's 10 mm/min is quasi-static; the G-B model is rate independent, so the intruder runs
-faster (``intruder_speed``, 20 mm/s by default: 2 s for 40 mm instead of 4 min) where the
-force does not change with the speed (``docs/intruder.md`` compares two speeds).
+faster (``intruder_speed``, 20 mm/s by default: 2 s for 40 mm instead of 4 min), where the
+peak force does not change with the speed (``docs/intruder.md`` compares three speeds; the
+residual force does, by a quarter).
 
 Summary: ``force_curve`` (u_y, F_i), ``peak_force_N`` (and where), ``residual_force_N`` (the
 mean over the last tenth of the travel), ``weight_above_intruder_N`` (the material directly
