@@ -34,6 +34,9 @@ at the floor pressure, ``e > e_i(p_floor)`` (material spread out in free fall), 
 and carries no load until compression brings its void ratio back to ``e_i(p_floor)``: only
 then do the grains touch again and the model resumes from the floor stress. In the state
 factors the void ratio is clipped to ``[e_d(p), e_i(p)]`` so ``f_d`` and ``f_e`` stay real.
+With :attr:`Hypoplastic.densest_limit` (flows of a loose charge) a point denser than the
+densest state at its pressure, ``e < e_d(p)``, gets the pressure at which its void ratio is the
+densest one, ``p_d = h_s / 3 (ln(e_d0 / e))^(1/n)``.
 An update never returns NaN: a state that cannot be continued (void ratio <= 0, overflow)
 raises ``FloatingPointError`` naming the point.
 """
@@ -190,8 +193,9 @@ def _rate(s0, s1, s2, s3, s4, s5, e, d0, d1, d2, d3, d4, d5, w0, w1, w2, prm):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _update_kernel(S, E, Dm, Wm, dt, prm, adaptive, rtol, max_sub, detached, nsub):
-    """Advance every point over ``dt``.
+def _update_kernel(S, E, Dm, Wm, dt, prm, adaptive, rtol, max_sub, detached, nsub, densest):
+    """Advance every point over ``dt`` (``densest``: the densest-state limit of
+    :attr:`Hypoplastic.densest_limit`).
 
     Returns (points that hit ``max_sub`` above ``rtol``, index of the first point whose new
     state is not finite or has e <= 0, or -1).
@@ -313,6 +317,16 @@ def _update_kernel(S, E, Dm, Wm, dt, prm, adaptive, rtol, max_sub, detached, nsu
         # the void ratio follows the kinematics exactly, 1 + e = (1 + e0) exp(tr D t), whether
         # the point stayed in contact or detached part-way through the step
         e = (1.0 + E[i]) * math.exp((d0 + d1 + d2) * dt) - 1.0
+        if densest and 0.0 < e < prm[4]:
+            # denser than the densest state at its pressure, e < e_d(p): the pressure of the
+            # densest compression line at this void ratio, p_d = h_s / 3 (ln(e_d0 / e))^(1/n)
+            p = -(s0 + s1 + s2) / 3.0
+            if e < prm[4] * math.exp(-math.exp(prm[3] * math.log(max(3.0 * p, 1e-300) / prm[2]))):
+                p_d = prm[2] / 3.0 * math.exp(math.log(math.log(prm[4] / e)) / prm[3])
+                s0 -= p_d - p
+                s1 -= p_d - p
+                s2 -= p_d - p
+                det = False
         if first_bad < 0 and not (math.isfinite(s0 + s1 + s2 + s3 + s4 + s5) and e > 0.0):
             first_bad = i
         detached[i] = det
@@ -405,6 +419,15 @@ class Hypoplastic(MaterialModel):
         self._prm = self.params.as_array()
         #: points that reached ``max_substeps`` without meeting ``rtol`` in the last update
         self.last_unconverged = 0
+        #: a point compacted below the densest state at its pressure (``e < e_d(p)``) gets the
+        #: pressure of the densest compression line at its void ratio, ``p_d = h_s / 3
+        #: (ln(e_d0 / e))^(1/n)`` (off by default, as in the lab: a dense sand is often
+        #: recorded below the fitted e_d0). Flows of a material charged looser than e_d0 turn
+        #: it on (:class:`biomassfe.scenarios.experiment.Experiment`): at near-zero pressure,
+        #: at the no-slip base of a thin flowing layer, a point that keeps detaching under
+        #: shear loses its pressure each time and is compacted again from the floor, where it
+        #: is soft, down to a void ratio of zero (a ramp at 37 deg, 4 s into the flow)
+        self.densest_limit = False
 
     def state_variables(self):
         return {"stress": (3, 3), "void_ratio": (), "detached": (), "substeps": ()}
@@ -436,7 +459,7 @@ class Hypoplastic(MaterialModel):
         p = self.params
         n_fail, bad = _update_kernel(state.stress, state.void_ratio, D, W, float(dt), self._prm,
                                      p.integrator == "adaptive", p.rtol, int(p.max_substeps),
-                                     state.detached, state.substeps)
+                                     state.detached, state.substeps, self.densest_limit)
         self.last_unconverged = int(n_fail)
         if bad >= 0:
             raise FloatingPointError(

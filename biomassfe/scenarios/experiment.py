@@ -59,6 +59,9 @@ class Experiment:
     #: a remesh keeps the mass cell by cell (:class:`biomassfe.solver.Remesher`'s
     #: ``local_mass``), not by one factor over the whole sample
     remesh_local_mass = True
+    #: a loose charge's points do not compact below the densest state
+    #: (``Hypoplastic.densest_limit``)
+    densest_limit = True
 
     def __init__(self, sc):
         if sc.kind != self.kind:
@@ -71,6 +74,12 @@ class Experiment:
         self.e0, self.e0_from = charging_void_ratio(self.g, self.material, self.kind,
                                                     sc.source or None)
         self.rho0 = self.material.particle_density / (1.0 + self.e0)
+        model = self.material.model
+        if (self.densest_limit and hasattr(model, "densest_limit")
+                and self.e0 > getattr(model.params, "e_d0", math.inf)):
+            # a flow of a loose charge keeps its points from compacting below the densest
+            # state at near-zero pressure (Hypoplastic.densest_limit)
+            model.densest_limit = True
 
     rms_speed = staticmethod(rms_speed)
 

@@ -464,7 +464,7 @@ def update_per_point(S, E, Dm, Wm, dt, P, adaptive, rtol, max_sub, detached, nsu
     first_bad = -1
     for i in range(S.shape[0]):
         nf, bad = _update_kernel(S[i:i + 1], E[i:i + 1], Dm[i:i + 1], Wm[i:i + 1], dt, P[i],
-                                 adaptive, rtol, max_sub, detached[i:i + 1], nsub[i:i + 1])
+                                 adaptive, rtol, max_sub, detached[i:i + 1], nsub[i:i + 1], False)
         n_fail += nf
         if bad >= 0 and first_bad < 0:
             first_bad = i
@@ -488,7 +488,7 @@ def _split_residual(S, E, i, Wm, x, xt, C, dt, prm, adaptive, rtol, max_sub, S1,
     D1[0, 1, 2] = D1[0, 2, 1] = x[4] * _RS2 / dt
     D1[0, 0, 2] = D1[0, 2, 0] = x[5] * _RS2 / dt
     nf, bad = _update_kernel(S1, E1, D1, Wm[i:i + 1], dt, prm, adaptive, rtol, max_sub, det1,
-                             ns1)
+                             ns1, False)
     if bad >= 0:
         return math.inf, nf, True
     # Jaumann increment: take off the spin at the mid-step stress

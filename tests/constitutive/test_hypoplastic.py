@@ -267,3 +267,27 @@ def test_parameter_sets_of_the_thesis_load():
         assert sets[name].source
     assert constitutive.load_parameters("karlsruhe-sand").h_s == pytest.approx(5.8e9)
     assert constitutive.load_parameters("pine-as-ground").h_s == pytest.approx(187.6e3)
+
+
+@pytest.mark.parametrize("e, p", [(0.30, 10.0), (0.40, 50.0), (0.80, 10.0)])
+def test_densest_limit_gives_a_point_below_e_d_the_pressure_of_the_densest_line(e, p):
+    """A point at rest (D = 0) denser than the densest state at its pressure, e < e_d(p), gets
+    p_d = h_s / 3 (ln(e_d0 / e))^(1/n) with the limit, where e = e_d(p_d); without it (the
+    lab's default) and above e_d it keeps its stress."""
+    model = constitutive.get("hypoplastic", "pine-as-ground")
+    prm = model.params
+    e_d = prm.limit_void_ratios(p)[0]
+    results = {}
+    for on in (False, True):
+        model.densest_limit = on
+        st = model.initial_state(1, -p * np.eye(3), e)
+        model.update(st, np.zeros((1, 3, 3)), np.zeros((1, 3, 3)), 1e-4)
+        results[on] = -np.trace(st.stress[0]) / 3.0
+        assert st.void_ratio[0] == pytest.approx(e, abs=1e-15)
+    assert results[False] == pytest.approx(p, rel=1e-9)
+    if e < e_d:
+        p_d = prm.h_s / 3.0 * np.log(prm.e_d0 / e) ** (1.0 / prm.n)
+        assert results[True] == pytest.approx(p_d, rel=1e-9)
+        assert prm.limit_void_ratios(results[True])[0] == pytest.approx(e, rel=1e-9)
+    else:
+        assert results[True] == pytest.approx(p, rel=1e-9)

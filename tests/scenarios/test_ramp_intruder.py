@@ -100,9 +100,20 @@ def test_ramp_flow_stops_and_leaves_a_layer_thinner_than_the_flow(ramp_gentle):
 
 
 def test_stopping_thickness_falls_as_the_ramp_steepens(ramp_gentle, tmp_path):
-    # measured: 61 mm at 29.5 deg, 21 mm at 34 deg (4 cm cells; a remesh that kept the mass
+    # measured: 64 mm at 29.5 deg, 16 mm at 34 deg (4 cm cells; a remesh that kept the mass
     # by one global factor crashed at 34 deg, a cell compacted to a negative void ratio)
     steep = _run(tmp_path, "t34", "inclined_plane.toml", RAMP + ["ramp.angle_deg=34"])
     assert steep["stop_reason"] == "stopped"
     assert 0.0 < steep["h_stop_m"] < 0.7 * ramp_gentle["h_stop_m"]
     assert abs(steep["mass_balance_error"]) < 5e-3
+
+
+def test_flows_of_a_loose_charge_keep_to_the_densest_state_and_remesh_cell_by_cell():
+    ramp = experiment(config.load(DEMOS / "inclined_plane.toml"))
+    shear = experiment(config.load(DEMOS / "intruder.toml"))
+    hopper = experiment(config.load(DEMOS / "pilot_hopper.toml"))
+    for exp in (ramp, shear):
+        assert exp.e0 > exp.material.model.params.e_d0
+        assert exp.material.model.densest_limit and exp.remesh_local_mass
+    # the hopper keeps the numerics its documented studies were measured with
+    assert not hopper.material.model.densest_limit and not hopper.remesh_local_mass
