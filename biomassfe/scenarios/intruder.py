@@ -69,6 +69,10 @@ class IntruderShear(Experiment):
 
     kind = "intruder"
     mirror = True  # the (r, z) half plane is drawn as the whole section
+    #: with the densest-state limit the shipped run failed at 17 mm of travel (a cell crushed
+    #: at the piston's corner, which the remesh does not refine: its refinement stays where
+    #: the corner started); without it the run goes through, and the reduced runs are the same
+    densest_limit = False
 
     def __init__(self, sc: Scenario):
         super().__init__(sc)

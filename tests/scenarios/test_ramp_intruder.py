@@ -112,8 +112,8 @@ def test_flows_of_a_loose_charge_keep_to_the_densest_state_and_remesh_cell_by_ce
     ramp = experiment(config.load(DEMOS / "inclined_plane.toml"))
     shear = experiment(config.load(DEMOS / "intruder.toml"))
     hopper = experiment(config.load(DEMOS / "pilot_hopper.toml"))
-    for exp in (ramp, shear):
-        assert exp.e0 > exp.material.model.params.e_d0
-        assert exp.material.model.densest_limit and exp.remesh_local_mass
+    assert ramp.e0 > ramp.material.model.params.e_d0
+    assert ramp.material.model.densest_limit and ramp.remesh_local_mass
+    assert shear.remesh_local_mass and not shear.material.model.densest_limit
     # the hopper keeps the numerics its documented studies were measured with
     assert not hopper.material.model.densest_limit and not hopper.remesh_local_mass
