@@ -61,16 +61,23 @@ def _run(cmd: list[str]) -> float:
     return wall
 
 
-def pilot(tmp: Path, ranks: int) -> dict:
-    out = tmp / f"pilot_n{ranks}"
+def run_scenario(path: Path, out: Path, ranks: int = 1, sets=()) -> dict:
+    """``biomassfe run`` of one scenario without pictures, on ``ranks`` ranks; its summary
+    with ``process_wall_s`` (start-up included)."""
     shutil.rmtree(out, ignore_errors=True)
-    cmd = [PY, "-m", "biomassfe.cli", "run", str(PILOT), "--out", str(out), *QUIET]
+    cmd = [PY, "-m", "biomassfe.cli", "run", str(path), "--out", str(out), *QUIET]
+    for s in sets:
+        cmd += ["--set", s]
     if ranks > 1:
         cmd = ["mpirun", "-n", str(ranks), *cmd]
     wall = _run(cmd)
     s = json.loads((out / "summary.json").read_text())
     s["process_wall_s"] = wall
     return s
+
+
+def pilot(tmp: Path, ranks: int) -> dict:
+    return run_scenario(PILOT, tmp / f"pilot_n{ranks}", ranks)
 
 
 def report_cost(s: dict, label: str, simulated_s: float, phase: str = "discharge") -> None:

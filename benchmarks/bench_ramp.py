@@ -21,29 +21,14 @@ depend on the machine and its load; run it on quiet cores.
 from __future__ import annotations
 
 import argparse
-import json
-import shutil
 import sys
 import tempfile
 from pathlib import Path
 
-from bench_hopper import PY, QUIET, ROOT, _run, report_cost
+from bench_hopper import ROOT, report_cost, run_scenario
 
 RAMP = ROOT / "demos" / "scenarios" / "inclined_plane.toml"
 INTRUDER = ROOT / "demos" / "scenarios" / "intruder.toml"
-
-
-def scenario(path: Path, out: Path, ranks: int, sets: list[str]) -> dict:
-    shutil.rmtree(out, ignore_errors=True)
-    cmd = [PY, "-m", "biomassfe.cli", "run", str(path), "--out", str(out), *QUIET]
-    for s in sets:
-        cmd += ["--set", s]
-    if ranks > 1:
-        cmd = ["mpirun", "-n", str(ranks), *cmd]
-    wall = _run(cmd)
-    s = json.loads((out / "summary.json").read_text())
-    s["process_wall_s"] = wall
-    return s
 
 
 def main(argv=None) -> int:
@@ -56,16 +41,16 @@ def main(argv=None) -> int:
         tmp = Path(d)
         serial = None
         if parts & {"ramp", "ranks"}:
-            serial = scenario(RAMP, tmp / "ramp_n1", 1, args.sets)
+            serial = run_scenario(RAMP, tmp / "ramp_n1", 1, args.sets)
             report_cost(serial, "inclined plane, 1 core", serial["flow_time_s"], "flow")
             print(f"  h_stop {serial['h_stop_m']}, h_std {serial['h_std_m']}, v_top "
                   f"{serial['v_top_m_s']}, flow kind {serial['flow_kind']}")
         if "ranks" in parts:
-            two = scenario(RAMP, tmp / "ramp_n2", 2, args.sets)
+            two = run_scenario(RAMP, tmp / "ramp_n2", 2, args.sets)
             report_cost(two, "inclined plane, 2 ranks", two["flow_time_s"], "flow")
             print(f"  speed-up of 2 ranks over 1: {serial['wall_s'] / two['wall_s']:.2f}")
         if "intruder" in parts:
-            s = scenario(INTRUDER, tmp / "intruder", 1, args.sets)
+            s = run_scenario(INTRUDER, tmp / "intruder", 1, args.sets)
             travel_s = s["force_curve"][-1][0] / s["intruder_speed_m_s"]
             report_cost(s, "intruder shear test, 1 core", travel_s, "intrusion")
             print(f"  peak force {s['peak_force_N']:.1f} N at {1e3 * s['peak_at_m']:.1f} mm, "
