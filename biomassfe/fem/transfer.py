@@ -864,20 +864,32 @@ class _LocalRemap:
         return out
 
     def cap(self, amount: np.ndarray, densest: float) -> np.ndarray:
-        """``amount`` (per new cell) with no cell more than :data:`LOCAL_CAP` denser than
-        ``densest``, the densest old cell's amount per volume: the excess of a cell that
-        received a large cut-off part goes to the others in proportion to what they hold."""
+        """``amount`` (per new cell) with no cell denser than ``densest`` (amount per volume):
+        the excess of a cell that received a large cut-off part goes to the others in
+        proportion to what they hold (the total is kept; were every cell at the limit, all
+        would share the rest alike)."""
         amount = np.array(amount, dtype=float)
-        limit = (1.0 + LOCAL_CAP) * densest * self.v_new
-        for _ in range(8):
-            over = amount > limit
+        total = float(amount.sum())
+        limit = densest * self.v_new
+        for _ in range(16):
+            over = amount > limit * (1.0 + 1e-12)
             if not over.any():
                 break
+            free = ~over
+            if not free.any():
+                return limit * (total / float(limit.sum()))
             excess = float((amount[over] - limit[over]).sum())
             amount[over] = limit[over]
-            free = ~over
             amount[free] *= 1.0 + excess / max(float(amount[free].sum()), 1e-300)
         return amount
+
+    @staticmethod
+    def densest(phi_old: np.ndarray) -> float:
+        """The solid fraction no new cell may exceed: :data:`LOCAL_CAP` above the densest old
+        cell's, and never beyond a void ratio of half the smallest old one (the cap cannot
+        ratchet a cell to a void ratio of zero over repeated remeshes)."""
+        e_min = 1.0 / float(phi_old.max()) - 1.0
+        return min((1.0 + LOCAL_CAP) * float(phi_old.max()), 1.0 / (1.0 + 0.5 * e_min))
 
 
 def _overlap_pairs(
@@ -1046,7 +1058,8 @@ def transfer_cell_state(
         phi_old = 1.0 / (1.0 + np.asarray(state.fields[VOID_RATIO], dtype=float))
         if conservative == "local":
             remap = _LocalRemap(old_mesh, new_mesh, pairs, fallback, v_old, v_new)
-            phi_new = remap.cap(remap(phi_old * v_old), float(phi_old.max())) / v_new
+            phi_cap = remap.densest(phi_old)
+            phi_new = remap.cap(remap(phi_old * v_old), phi_cap) / v_new
         else:
             phi_new = avg.mean(phi_old)
         before, raw = rho_p * float(phi_old @ v_old), rho_p * float(phi_new @ v_new)
@@ -1067,10 +1080,13 @@ def transfer_cell_state(
         cell_avg = avg if nq_old == nq_new == 1 else _Averager(pairs.coarsen(nq_new, nq_old))
         v_cell = _qp_volumes(new_mesh, CENTROID, depth).reshape(-1)
         if conservative == "local":
+            rise = 1.0 + LOCAL_CAP
             if VOID_RATIO not in declared:
                 remap = _LocalRemap(old_mesh, new_mesh, pairs, fallback,
                                     _qp_volumes(old_mesh, CENTROID, depth).reshape(-1), v_cell)
-            new_mass = remap.cap(remap(m_old), float(rho_old.max()))
+            else:  # the bulk density may rise as far as the solid fraction
+                rise = phi_cap / float(phi_old.max())
+            new_mass = remap.cap(remap(m_old), rise * float(rho_old.max()))
         else:
             new_mass = cell_avg.mean(rho_old) * v_cell
         before, raw = float(m_old.sum()), float(new_mass.sum())

@@ -256,7 +256,9 @@ class RampFlow(Experiment):
             vs = v_all[np.argmax(h_all, axis=0), np.arange(len(self.stations))]
             local = best
         hs = local[:len(self.stations)]
-        h = np.where(np.isfinite(hs), np.maximum(hs, 0.0), 0.0)
+        # the top node of a station the material has left is a node of the base, at round-off
+        # from it: no thickness below a hundredth of a cell
+        h = np.where(np.isfinite(hs) & (hs > 0.01 * self.g.cell_size), hs, 0.0)
         v = np.where(np.isfinite(hs), vs, 0.0)
         smp = self.samples
         smp.t.append(solver.t - self.t_open)
