@@ -886,8 +886,10 @@ class _LocalRemap:
     @staticmethod
     def densest(phi_old: np.ndarray) -> float:
         """The solid fraction no new cell may exceed: :data:`LOCAL_CAP` above the densest old
-        cell's, and never beyond a void ratio of half the smallest old one (the cap cannot
-        ratchet a cell to a void ratio of zero over repeated remeshes)."""
+        cell's, and never beyond a void ratio of half the smallest old one, so one remesh
+        cannot take a cell to a void ratio of zero (a cell that receives cut-off material at
+        every remesh still could, over many; the model's own response between remeshes, e.g.
+        ``Hypoplastic.densest_limit``, has to push it back)."""
         e_min = 1.0 / float(phi_old.max()) - 1.0
         return min((1.0 + LOCAL_CAP) * float(phi_old.max()), 1.0 / (1.0 + 0.5 * e_min))
 

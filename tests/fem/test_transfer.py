@@ -526,3 +526,25 @@ def test_cost_of_one_transfer_on_twenty_thousand_cells():
     )
     assert 1.5e4 < old.n_cells < 3e4
     assert best_state + best_nodal < 2.0  # generous for a loaded CI machine; ~0.1 s expected
+
+
+def test_local_cap_keeps_the_mass_and_never_reaches_a_void_ratio_of_zero():
+    """The cap of the local remap (see the test above): one remesh raises the densest solid
+    fraction by at most LOCAL_CAP and at most halves the smallest void ratio, so it cannot reach
+    e <= 0 (a reduced ramp run had every cell at e = -0.25, the cap then being 10 % above the
+    densest cell at every remesh), and with every cell at the limit the mass stays (it had been
+    dropped)."""
+    from biomassfe.fem.transfer import LOCAL_CAP, _LocalRemap
+
+    for e in (0.78, 0.3, 0.05, 1e-3):
+        phi = 1.0 / (1.0 + e)
+        cap = _LocalRemap.densest(np.array([phi, 0.5 * phi]))
+        assert cap <= (1.0 + LOCAL_CAP) * phi * (1 + 1e-12)
+        assert 1.0 / cap - 1.0 >= 0.5 * e * (1 - 1e-12)
+    remap = _LocalRemap.__new__(_LocalRemap)
+    remap.v_new = np.array([1.0, 2.0, 1.0])
+    amount = np.array([3.0, 5.0, 4.0])
+    capped = remap.cap(amount, 1.5)  # every cell over 1.5 per volume
+    assert capped.sum() == pytest.approx(amount.sum(), rel=1e-12)
+    some = remap.cap(np.array([3.0, 1.0, 1.0]), 2.0)  # one over: the rest take its excess
+    assert some.sum() == pytest.approx(5.0, rel=1e-12) and some[0] == pytest.approx(2.0)
