@@ -965,7 +965,7 @@ def transfer_cell_state(
     conservative : {"global", "local", "none"}
         ``"global"``: scale the new densities (solid fractions, cell masses) so the total mass
         equals the old one; ``"local"`` (``method="overlap"`` only): each old cell's mass goes
-        to the new cells that overlap it, in proportion to the overlap (:func:`_local_remap`);
+        to the new cells that overlap it, in proportion to the overlap (:class:`_LocalRemap`);
         ``"none"``: keep the raw averages.
     method : {"auto", "overlap", "sample"}
         ``"overlap"``: weights are the exact volumes of the intersections of each new cell with
