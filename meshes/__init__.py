@@ -13,7 +13,14 @@ from .errors import GeometryError
 from .hopper import hopper, hopper_area
 from .oedometer import oedometer
 from .ramp import ramp
-from .remesh import BoundaryLoops, boundary_polylines, mesh_polygon, polygon_area, remesh
+from .remesh import (
+                     BoundaryLoops,
+                     boundary_polylines,
+                     inside_polygon,
+                     mesh_polygon,
+                     polygon_area,
+                     remesh,
+)
 from .shear_cell import shear_cell
 from .tags import FACET_TAGS, MATERIAL
 from .trimesh import Refinement, TriMesh, Wall
@@ -30,6 +37,7 @@ __all__ = [
     "column",
     "hopper",
     "hopper_area",
+    "inside_polygon",
     "mesh_polygon",
     "oedometer",
     "polygon_area",

@@ -32,6 +32,7 @@ __all__ = [
     "BoundaryLoops",
     "Refinement",
     "boundary_polylines",
+    "inside_polygon",
     "mesh_polygon",
     "polygon_area",
     "remesh",
@@ -537,13 +538,20 @@ def _check_simple(loops: Sequence[np.ndarray], scale: float) -> None:
         i0 = i1
 
 
+def inside_polygon(points: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Even-odd test of each of ``points`` ``(n, 2)`` against the closed loop ``xy``."""
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    a = np.asarray(xy, dtype=float)
+    b = np.roll(a, -1, axis=0)
+    x, y = p[:, :1], p[:, 1:2]
+    cond = (a[None, :, 1] > y) != (b[None, :, 1] > y)
+    dy = np.where(cond, b[None, :, 1] - a[None, :, 1], 1.0)
+    xint = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / dy
+    return np.count_nonzero(cond & (x < xint), axis=1) % 2 == 1
+
+
 def _inside(pt: np.ndarray, xy: np.ndarray) -> bool:
-    """Even-odd point-in-polygon test."""
-    x, y = pt
-    a, b = xy, np.roll(xy, -1, axis=0)
-    cond = (a[:, 1] > y) != (b[:, 1] > y)
-    xint = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / np.where(cond, b[:, 1] - a[:, 1], 1.0)
-    return bool(np.count_nonzero(cond & (x < xint)) % 2)
+    return bool(inside_polygon(pt, xy)[0])
 
 
 def _nest(

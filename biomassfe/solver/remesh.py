@@ -205,16 +205,15 @@ def _part(xy: np.ndarray, tags: np.ndarray, other: np.ndarray,
     that came into contact: the Lagrangian mesh has no contact, so one passes into the
     other; the sliver given up is about ``gap`` times the contact's length). None when too
     little of the loop is left."""
-    from matplotlib.path import Path as _Path
-
     xy, tags = np.asarray(xy, float), np.asarray(tags)
-    inside_other = _Path(np.asarray(other, float))
+    inside = meshes.inside_polygon(xy, other)  # the other loop stays as it is
     while len(xy) > 3:
         if _loop_distance(xy, other) >= gap:
             return xy, tags
-        d = _segment_distances_to(xy, other)
-        d[inside_other.contains_points(xy)] = -1.0
-        xy, tags = _drop_vertex(xy, tags, int(np.argmin(d)))
+        d = np.where(inside, -1.0, _segment_distances_to(xy, other))
+        i = int(np.argmin(d))
+        xy, tags = _drop_vertex(xy, tags, i)
+        inside = np.delete(inside, i)
     return None
 
 
