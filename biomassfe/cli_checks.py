@@ -206,12 +206,12 @@ def check_recording_e0(params, rec, label: str) -> None:
     """:func:`check_e0` for a recording at the start of its replay, naming the file and line.
 
     ``# e0:`` is checked against ``e_i`` at ``p_floor``. Where the replay starts after
-    seating rows (:func:`biomassfe.lab.element.replay_start`), from the void ratio and mean
+    seating rows (:func:`biomassfe.lab.replay.replay_start`), from the void ratio and mean
     pressure of a later row, that void ratio is also checked against ``e_i`` at that
     pressure. (A start from the first row slightly above ``e_i(p)`` is replayed: the model
     clips the void ratio in its state factors to ``e_i(p)``.)
     """
-    from biomassfe.lab.element import replay_start
+    from biomassfe.lab.replay import replay_start
 
     try:
         row, e_start, p = replay_start(rec)

@@ -18,7 +18,7 @@ Conventions
 -----------
 * SI units: stresses in Pa (columns end in ``_Pa``), strains as fractions, time in s.
 * Compression positive (``# sign: compression_positive``); the framework's models are tension
-  positive and convert at this boundary only (:mod:`biomassfe.lab.element`).
+  positive and convert at this boundary only (:mod:`biomassfe.lab.output`).
 * Strains are nominal (engineering) strains of the initial configuration, compression positive:
   ``axial_strain = -dh/h0``, ``volumetric_strain = -dV/V0``, ``shear_strain = u/h0`` (shear
   displacement over initial height); so ``void_ratio = e0 - (1 + e0) volumetric_strain``.
@@ -96,7 +96,7 @@ column is one stage under its ``# control:`` line; the two forms are not mixed.
 Noise on the driven channels
 ----------------------------
 The prescribed quantity is a measured column like the others and may carry noise. A replay
-(:func:`biomassfe.lab.element.replay`) drives the model along its *denoised path*
+(:func:`biomassfe.lab.replay.replay`) drives the model along its *denoised path*
 (:mod:`biomassfe.lab.denoise`: straight segments between the holds, reversals, rate steps and
 stage changes the data show, held exactly constant where the data hold), estimated over each run
 of stages that drive the column; the replay's header says what was denoised (``# denoised:``).

@@ -17,7 +17,7 @@ the thesis (Table 2.1), which is stiffer in shear for the same numbers; recalibr
 point of the exercise.
 
 Each test is replayed through the single-element lab with its recorded axial strain and the
-cell pressure held (:func:`biomassfe.lab.element.replay`); the misfit is the RMSE of the
+cell pressure held (:func:`biomassfe.lab.replay.replay`); the misfit is the RMSE of the
 deviator stress and the volumetric strain, each divided by its recorded range, averaged over
 the two columns and the 25 tests (:mod:`biomassfe.calibration.fit`). Recordings are subsampled
 to 40 rows while fitting; the reported RMSEs use every row.

@@ -39,7 +39,7 @@ from biomassfe.diagnose.pipeline import diagnose
 from biomassfe.diagnose.report import write_report
 from biomassfe.diagnose.synthetic import add_noise
 from biomassfe.lab import programs
-from biomassfe.lab.element import run_program
+from biomassfe.lab.output import run_program
 from biomassfe.recordings import read_recording, write_recording
 
 START = "pine-as-ground"

@@ -31,7 +31,8 @@ import numpy as np
 
 import constitutive
 from biomassfe.lab import programs
-from biomassfe.lab.element import recording_from_history, run_program, simulate
+from biomassfe.lab.driver import run_element
+from biomassfe.lab.output import recording_from_history, run_program
 from biomassfe.lab.plot import plot_recording
 from biomassfe.recordings import write_recording
 
@@ -66,9 +67,9 @@ def pine_ring_shear_surrogate(out: Path) -> dict:
     model = constitutive.get("hypoplastic", "pine-as-ground")
     prog = programs.simple_shear(5e3, 1.5, e0=1.2, pre_shear_normal_stress_Pa=10e3,
                                  pre_shear_strain=1.5)
-    # simulate() keeps the full stress tensors: e_c needs the mean stress, and the lateral
+    # run_element() keeps the full stress tensors: e_c needs the mean stress, and the lateral
     # stresses are not columns of a simple-shear recording
-    hist = simulate(model, prog)
+    hist = run_element(model, prog)
     rec = recording_from_history(model, prog, hist)
     write_recording(out / "simple_shear_pine.csv", rec)
     c = rec.columns

@@ -1,6 +1,6 @@
 """Fitting model parameters to element-test recordings by simulation (thesis sec. 2.3.3).
 
-Every recording is replayed through the single-element lab (:func:`biomassfe.lab.element.replay`:
+Every recording is replayed through the single-element lab (:func:`biomassfe.lab.replay.replay`:
 the same model object the solver uses) and compared column by column.
 
 The misfit measure used throughout (and reported by ``biomassfe calibrate``)::
@@ -87,9 +87,9 @@ _WINDOWS = {
 
 def _lab():
     # imported lazily: the analytic calibration steps do not need the lab
-    from biomassfe.lab import element
+    from biomassfe.lab import replay
 
-    return element
+    return replay
 
 
 # -- recordings ------------------------------------------------------------------------------
@@ -121,9 +121,9 @@ def default_columns(rec) -> list[str]:
 def fitting_rows(rec, max_rows: int | None):
     """``rec`` as fitted with at most about ``max_rows`` rows (:func:`subsample`).
 
-    A recording whose driving channels are denoised (:func:`biomassfe.lab.element.replay`) is
+    A recording whose driving channels are denoised (:func:`biomassfe.lab.replay.replay`) is
     subsampled from its denoised copy, the rows either side of every corner of the driven
-    path kept (:func:`biomassfe.lab.element.denoised_copy`): a subsample of the noisy rows
+    path kept (:func:`biomassfe.lab.replay.denoised_copy`): a subsample of the noisy rows
     would drive the model along the noise, with too few rows to denoise it. Where a denoised
     channel is not a column of its own (a triaxial's stresses), every row is fitted.
     """

@@ -90,10 +90,11 @@ def simple_shear_history(model, sigma_n: float, e0: float, shear_strain: float =
     10 Pa at void ratio ``e0`` to the normal stress, then shear by ``shear_strain``; with
     ``pre_shear_normal_stress`` (Pa) and ``pre_shear_strain`` the pre-shear of Fig. 2.5(a)
     comes first. Steps are ``shear_strain / (2 rows)`` (the model's substepping controls the
-    accuracy within them). Returns the lab's :class:`~biomassfe.lab.element.History` of the
+    accuracy within them). Returns the lab's :class:`~biomassfe.lab.program.History` of the
     *last* shearing stage only (stress tensors, tension positive; ``x`` normal, ``y`` shear).
     """
-    from biomassfe.lab import element, programs
+    from biomassfe.lab import programs
+    from biomassfe.lab.driver import run_element
 
     if sigma_n <= 0 or e0 <= 0 or shear_strain <= 0:
         raise ValueError("sigma_n, e0 and shear_strain must be positive")
@@ -101,7 +102,7 @@ def simple_shear_history(model, sigma_n: float, e0: float, shear_strain: float =
         float(sigma_n), float(shear_strain), e0=float(e0), rows_per_stage=int(rows),
         max_strain_step=min(0.1, float(shear_strain) / (2.0 * rows)),
         pre_shear_normal_stress_Pa=pre_shear_normal_stress, pre_shear_strain=pre_shear_strain)
-    hist = element.simulate(model, prog)
+    hist = run_element(model, prog)
     last = hist.stage == hist.stage[-1]
     hist.stress = hist.stress[last]
     hist.void_ratio = hist.void_ratio[last]

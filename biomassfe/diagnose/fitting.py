@@ -244,7 +244,7 @@ def fit_rows(rec, max_rows: int | None) -> np.ndarray:
     of the loading path and the rows either side of them.
 
     Where the replay follows denoised driving paths, the corners are those of the denoised
-    paths (:func:`biomassfe.lab.element.denoised_copy`). Read off the noisy channels, every
+    paths (:func:`biomassfe.lab.replay.denoised_copy`). Read off the noisy channels, every
     noise spike looks like a corner: the sharpest 40 were kept, so two thirds of the fitting
     rows of a noisy 2,000-row recording were the rows with the largest noise, and a fit that
     scored well on them could make the whole recording worse.
@@ -266,7 +266,7 @@ def _denoised_corner_rows(rec) -> np.ndarray | None:
     its replay is not driven along denoised paths written into its columns."""
     if rec.test not in ("oedometer", "triaxial", "isotropic", "simple_shear"):
         return None
-    from biomassfe.lab.element import denoised_copy
+    from biomassfe.lab.replay import denoised_copy
 
     try:
         den = denoised_copy(rec)
@@ -302,7 +302,7 @@ def _denoised_drive(rec) -> bool:
     """Whether an element replay of ``rec`` follows a denoised driving path."""
     if rec.test not in ("oedometer", "triaxial", "isotropic", "simple_shear"):
         return False
-    from biomassfe.lab.element import replay_program
+    from biomassfe.lab.replay import replay_program
 
     try:
         return bool(replay_program(rec)[0].denoised)

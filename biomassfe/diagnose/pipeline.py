@@ -287,7 +287,7 @@ def _ssr_weighted(blocks, masks=None) -> float:
 
 def _driving(rec: Recording) -> list[dict]:
     """The denoised driving channels of ``rec``'s replay (element tests; else none)."""
-    from biomassfe.lab.element import driving_paths
+    from biomassfe.lab.replay import driving_paths
 
     try:
         return driving_paths(rec)
@@ -296,8 +296,8 @@ def _driving(rec: Recording) -> list[dict]:
 
 
 def load_recordings(paths: Sequence) -> list[Recording]:
-    """The recordings, without their seating rows (:func:`biomassfe.lab.element.replay`)."""
-    from biomassfe.lab.element import without_seating
+    """The recordings, without their seating rows (:func:`biomassfe.lab.replay.replay`)."""
+    from biomassfe.lab.replay import without_seating
 
     return [without_seating(p if isinstance(p, Recording) else read_recording(p))
             for p in paths]

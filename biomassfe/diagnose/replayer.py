@@ -2,7 +2,7 @@
 
 The diagnosis (noise, location, attribution, report) only ever sees recordings: the user's and
 the simulated ones a :class:`Replayer` returns. A replayer for element tests drives one material
-point through the single-element lab (:func:`biomassfe.lab.element.replay`); hopper and
+point through the single-element lab (:func:`biomassfe.lab.replay.replay`); hopper and
 inclined-plane recordings will get their own replayers (a scenario run that writes the same
 columns) without any change elsewhere.
 """
@@ -17,6 +17,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from biomassfe.lab import replay as lab_replay
+from biomassfe.lab.program import FLAT_POSITION, P0_DEFAULT
 from biomassfe.recordings import Recording
 
 
@@ -43,7 +45,7 @@ class Replayer(Protocol):
 class ElementReplayer:
     """Element tests (oedometer, triaxial, isotropic, simple shear) through the element lab.
 
-    ``replay(model, rec)`` is :func:`biomassfe.lab.element.replay` (driver steps of at most
+    ``replay(model, rec)`` is :func:`biomassfe.lab.replay.replay` (driver steps of at most
     1e-3 nominal strain or 5 % relative stress change). ``replay(model, rec, fast=True)``, used
     while fitting, allows :data:`FAST_STRAIN_STEP` of strain per driver step (the stress limit
     stays the lab's): 2-3 times faster on strain-driven tests and within 1e-3 of each column's
@@ -71,17 +73,15 @@ class ElementReplayer:
         return recording.test in self.tests
 
     def replay(self, model, recording: Recording, *, fast: bool = False) -> Recording:
-        from biomassfe.lab import element
-
         recording = clean_start(recording)
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore")
             if fast:
                 try:
-                    return _fast_replay(element, model, recording)
+                    return _fast_replay(model, recording)
                 except Exception:  # noqa: BLE001 - coarse steps failed: the lab's own steps
                     pass
-            return element.replay(model, recording)
+            return lab_replay.replay(model, recording)
 
 
 #: measured (not prescribed) stress columns whose first row sets the replay's start state
@@ -223,21 +223,21 @@ def _scan_kept_rows(table, kinds, start, t_start, times, max_dt, p_min, ages=Fal
     return rows, allow[rows]
 
 
-def _fast_replay(element, model, recording: Recording) -> Recording:
-    """:func:`biomassfe.lab.element.replay` with coarser driver steps, to fewer rows.
+def _fast_replay(model, recording: Recording) -> Recording:
+    """:func:`biomassfe.lab.replay.replay` with coarser driver steps, to fewer rows.
 
     The program is the replay's own (denoised paths included). Within each stage the model
     is driven to the rows :func:`_kept_rows` keeps, with driver steps of at most
     :data:`FAST_STRAIN_STEP` / :data:`FAST_STRESS_STEP` (the lab's steps where a coarse step
     would outlast :data:`TIME_SCALE_SHARE` of the model's time scale, and rows never further
-    apart in time than that); the values at the other rows are interpolated in time.
+    apart in time than that); the values at the other rows are interpolated in time
+    (:func:`biomassfe.lab.replay.replay_columns`).
     """
     import dataclasses
 
-    seat = element.seating(recording)
-    rec = element.without_seating(recording, seat)
-    k = seat.rows
-    prog, offsets = element.replay_program(rec)
+    seat = lab_replay.seating(recording)
+    rec = lab_replay.without_seating(recording, seat)
+    prog, offsets = lab_replay.replay_program(rec)
     tau = getattr(model, "time_scale_s", None)
     max_dt = TIME_SCALE_SHARE * tau if tau is not None else math.inf
     ages = AGING and tau is not None and bool(getattr(model, "time_scale_ages", False))
@@ -252,18 +252,18 @@ def _fast_replay(element, model, recording: Recording) -> Recording:
         m = len(stage.row_fractions)
         kinds = [c.kind for c in stage.controls]
         if start is None:
-            start = np.where(np.array(kinds) == "stress", s0.reshape(9)[element._FLAT], 0.0)
+            start = np.where(np.array(kinds) == "stress", s0.reshape(9)[FLAT_POSITION], 0.0)
         rows, allow = _kept_rows(stage, start, times[a - 1], times[a:a + m], max_dt,
-                                 element.P0_DEFAULT, ages)
+                                 P0_DEFAULT, ages)
         table = np.asarray(stage.table, dtype=float)[rows]
         fr = tuple(float(stage.row_fractions[r]) for r in rows[:-1]) + (1.0,)
-        subs = element.auto_substeps(kinds, table, start, element.P0_DEFAULT,
-                                     strain_step=FAST_STRAIN_STEP,
-                                     stress_step=FAST_STRESS_STEP)
+        subs = lab_replay.auto_substeps(kinds, table, start, P0_DEFAULT,
+                                        strain_step=FAST_STRAIN_STEP,
+                                        stress_step=FAST_STRESS_STEP)
         if max_dt < math.inf:
             # rows whose coarse steps would outlast the model's time scale keep finer steps
             dt = np.diff(np.concatenate([[times[a - 1]], times[a + rows]]))
-            exact = element.auto_substeps(kinds, table, start, element.P0_DEFAULT)
+            exact = lab_replay.auto_substeps(kinds, table, start, P0_DEFAULT)
             subs = tuple(int(max(s_, e_) if d_ / s_ > a_ else s_)
                          for s_, e_, d_, a_ in zip(subs, exact, dt, allow, strict=True))
         stages.append(dataclasses.replace(stage, row_fractions=fr, substeps=subs, table=table))
@@ -271,18 +271,9 @@ def _fast_replay(element, model, recording: Recording) -> Recording:
         start = np.asarray(stage.table, dtype=float)[-1]
         a += m
     prog = dataclasses.replace(prog, stages=tuple(stages))
-    st = model.initial_state(1, prog.initial_local_stress(), prog.e0)
-    hist = element.simulate(model, prog, st)
-    hist.time = times[np.asarray(kept_rows)]
-    cols = element.history_columns(hist, list(rec.columns), offsets=offsets)
-    out = {}
-    for name, v in cols.items():
-        if name in ("time_s", element.STAGE_COLUMN):
-            out[name] = np.asarray(recording.columns[name], dtype=float).copy()
-        else:
-            # the seating rows (not replayed) hold the start state, as in the exact replay
-            out[name] = np.concatenate([np.full(k, v[0]), np.interp(times, hist.time, v)])
-    return Recording(test=recording.test, meta=dict(recording.meta), columns=out)
+    cols = lab_replay.replay_columns(model, recording, rec, seat.rows, prog, offsets,
+                                     rows=np.asarray(kept_rows))
+    return Recording(test=recording.test, meta=dict(recording.meta), columns=cols)
 
 
 class ReplayerSet:

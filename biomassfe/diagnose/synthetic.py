@@ -1,7 +1,7 @@
 """Synthetic recordings with a concealed mechanism: the diagnosis benchmark's generator.
 
 A *case* is three recordings of one material, made by a truth model through the element lab
-(:func:`biomassfe.lab.element.run_program`), with Gaussian noise of ``noise`` (1 %) of each
+(:func:`biomassfe.lab.output.run_program`), with Gaussian noise of ``noise`` (1 %) of each
 response column's range on every measured (not prescribed) column:
 
 * the truth's base parameters are the named set perturbed at random (a user's material never
@@ -38,7 +38,8 @@ import numpy as np
 import constitutive
 from biomassfe.calibration.fit import default_columns
 from biomassfe.lab import programs
-from biomassfe.lab.element import replay, run_program
+from biomassfe.lab.output import run_program
+from biomassfe.lab.replay import replay
 from biomassfe.recordings import Recording
 
 from .fitting import path_columns
@@ -186,7 +187,7 @@ def _lab_oedometer(rng, e0: float, s1: float, rate: float, holds, rows: int):
     """The lab profile's oedometer: from (almost) zero load, strain-rate loading to ``s1``,
     then under load control a hold, an unload-reload loop, a hold, three small cycles, a
     third level with a hold, and the unloading to almost zero; ``# control[k]:`` per stage."""
-    from biomassfe.lab.element import HELD, Program, Stop, make_stage, strain, stress
+    from biomassfe.lab.program import HELD, Program, Stop, make_stage, strain, stress
 
     small = 0.1 * 2.0 * s1
     levels = [s1 / 4.0, 2.0 * s1]
@@ -226,7 +227,7 @@ def _lab_oedometer(rng, e0: float, s1: float, rate: float, holds, rows: int):
 def _lab_shear(sn: float, gam: float, g: float, e0: float, rows: int, staged: bool = False):
     """Plane-strain simple shear of ``rows`` rows; ``staged``: with its consolidation recorded
     (the normal stress rising from a tenth of ``sn``, then constant while shearing)."""
-    from biomassfe.lab.element import FIXED, HELD, Program, make_stage, strain, stress
+    from biomassfe.lab.program import FIXED, HELD, Program, make_stage, strain, stress
 
     if not staged:
         return programs.simple_shear(sn, gam, e0=e0, rows_per_stage=rows, shear_rate_per_s=g)

@@ -214,8 +214,11 @@ def run(args) -> int:
     from biomassfe.recordings import RecordingError, read_recording, write_recording
     from constitutive import ParameterError
 
-    from .element import ConvergenceError, ProgramError, replay, run_program
+    from .driver import ConvergenceError
+    from .output import run_program
     from .plot import plot_recording
+    from .program import ProgramError
+    from .replay import replay
 
     try:
         params, _ = resolve_params(args.model, args.params, args.overrides)

@@ -13,7 +13,7 @@ start and end of holds, reversals, rate steps), held exactly constant where the 
 within the noise of the recorded values elsewhere. It is found in three steps:
 
 1. The noise deviation ``sigma`` of the channel is estimated from the departures of each row
-   from the straight line through its neighbours (:func:`biomassfe.lab.element.noise_level`;
+   from the straight line through its neighbours (:func:`biomassfe.lab.replay.noise_level`;
    corners are left out by the median).
 2. The rows are split into straight segments by optimal partitioning (least squares of a line
    per segment, in units of ``sigma**2``, plus a penalty of :data:`PENALTY_PER_LOG_ROW`
@@ -29,7 +29,7 @@ Left as recorded: a channel of a recording without times that never reverses (mo
 model cannot ratchet on it, and without times the rows need not be equally spaced along the
 path, as in a digitised curve, so that their scatter is not noise), one whose noise is below
 :data:`MIN_RELATIVE_NOISE` of its range (a noise-free recording, or one written with ten
-digits) and one with fewer than ``element.NOISE_MIN_ROWS`` rows. The results are cached (a fit
+digits) and one with fewer than ``replay.NOISE_MIN_ROWS`` rows. The results are cached (a fit
 replays the same recording hundreds of times).
 """
 
@@ -118,7 +118,7 @@ def denoise_path(values, times=None, breaks=()) -> DenoisedPath:
 
 def _denoise(v: np.ndarray, t: np.ndarray, forced: tuple[int, ...] = (), *,
              timed: bool = True) -> DenoisedPath:
-    from biomassfe.lab.element import NOISE_MIN_ROWS, noise_level
+    from biomassfe.lab.replay import NOISE_MIN_ROWS, noise_level
 
     m = v.size
     if m < NOISE_MIN_ROWS:

@@ -1,10 +1,10 @@
 """Named element tests as loading programs (inputs SI, compression positive).
 
-Each function returns a :class:`~biomassfe.lab.element.Program` for
-:func:`~biomassfe.lab.element.run_program`. Arguments carry their unit in the name; stresses
+Each function returns a :class:`~biomassfe.lab.program.Program` for
+:func:`~biomassfe.lab.output.run_program`. Arguments carry their unit in the name; stresses
 and strains are compression positive as in the laboratory (the conversion to the models'
 tension-positive convention happens here, at the boundary). Invalid arguments raise
-:class:`~biomassfe.lab.element.ProgramError` naming the argument, its value and the allowed
+:class:`~biomassfe.lab.program.ProgramError` naming the argument, its value and the allowed
 range.
 
 Every test starts from an isotropic stress ``p0_Pa`` (default 10 Pa: the hypoplastic model
@@ -42,7 +42,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .element import (
+from .program import (
     FIXED,
     HELD,
     P0_DEFAULT,

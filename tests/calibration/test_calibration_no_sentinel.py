@@ -2,7 +2,7 @@
 
 Recording: the lab-like oedometer of ``tests/lab/test_replay_zero_load.py`` (Karlsruhe fine sand,
 0 -> 400 kPa -> 0, 81 rows, noise), fitted for ``h_s`` from 0.6 times the published value. The
-lab's ``simulate`` is made to raise its ``ConvergenceError`` for some parameter values, as a
+lab's ``run_element`` is made to raise its ``ConvergenceError`` for some parameter values, as a
 diverging Newton iteration does.
 """
 
@@ -19,7 +19,7 @@ import pytest
 import constitutive
 from biomassfe.calibration import cli
 from biomassfe.calibration.fit import PENALTY, fit_parameters, fit_scalar, rmse
-from biomassfe.lab import element
+from biomassfe.lab import replay as lab_replay
 from biomassfe.recordings import write_recording
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "lab"))
@@ -32,16 +32,16 @@ START = dataclasses.replace(KFS.params, h_s=0.6 * H_S)
 
 
 def failing_where(monkeypatch, fails):
-    """The lab's simulate raises ConvergenceError where ``fails(model)`` (replays only)."""
-    real = element.simulate
+    """The lab's run_element raises ConvergenceError where ``fails(model)`` (replays only)."""
+    real = lab_replay.run_element
 
     def simulate(model, program, state=None, **kw):
         if program.name == "replay" and fails(model):
-            raise element.ConvergenceError("stage 'replay': Newton iteration did not converge "
+            raise lab_replay.ConvergenceError("stage 'replay': Newton iteration did not converge "
                                            "(singular Jacobian)", t=2000.0)
         return real(model, program, state, **kw)
 
-    monkeypatch.setattr(element, "simulate", simulate)
+    monkeypatch.setattr(lab_replay, "run_element", simulate)
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +73,7 @@ def test_fitted_parameters_that_fail_to_replay_keep_the_start(rec, tmp_path, mon
     # start replays: the fitted h_s cannot be reported, the start is kept
     path = tmp_path / "oed.csv"
     write_recording(path, rec)
-    real_replay = element.replay
+    real_replay = lab_replay.replay
     state = {"full": False}
 
     def replay(model, recording, **kw):
@@ -82,7 +82,7 @@ def test_fitted_parameters_that_fail_to_replay_keep_the_start(rec, tmp_path, mon
         state["full"] = recording.n > rec.n - 5
         return real_replay(model, recording, **kw)
 
-    monkeypatch.setattr(element, "replay", replay)
+    monkeypatch.setattr(lab_replay, "replay", replay)
     failing_where(monkeypatch, lambda m: state["full"] and m.params.h_s != START.h_s)
     out = tmp_path / "out"
     params = tmp_path / "start.toml"

@@ -12,7 +12,7 @@ import pytest
 import constitutive
 from biomassfe.calibration import cli
 from biomassfe.lab import programs
-from biomassfe.lab.element import run_program
+from biomassfe.lab.output import run_program
 from biomassfe.recordings import write_recording
 
 

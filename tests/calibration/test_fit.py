@@ -3,7 +3,7 @@ parameters, perturb the start, fit, and recover the parameters (thesis sec. 2.3.
 
 Synthetic data: Karlsruhe fine sand (``kfs-published``), one loose oedometer to 20 MPa, drained
 triaxial compression at 100/200/300 kPa at three densities, one simple shear at 100 kPa, each
-through :func:`biomassfe.lab.element.run_program`, with seeded Gaussian noise of 0.5 % of each
+through :func:`biomassfe.lab.output.run_program`, with seeded Gaussian noise of 0.5 % of each
 compared column's range. Tolerances (why): phi_c 0.3 deg, alpha 0.02, beta 0.2 (each set by
 the peak, critical and stiffness responses directly, standard errors ~0.05 deg / 0.002 /
 0.05); h_s 10 % and n 0.03 (h_s and n are correlated at -0.98 over the tested pressures —
@@ -30,7 +30,7 @@ from biomassfe.calibration.fit import (
     subsample,
 )
 from biomassfe.lab import programs
-from biomassfe.lab.element import run_program
+from biomassfe.lab.output import run_program
 
 TRUE = constitutive.get("hypoplastic", "kfs-published")
 
@@ -118,16 +118,16 @@ def test_failed_simulations_are_backed_off_and_not_reported(synthetic, monkeypat
     assert PENALTY not in [h["rmse"] for h in res.history]
     assert math.isfinite(res.rmse) and res.values["e_c0"] == pytest.approx(1.054, abs=0.01)
     # a lab failure in one recording: that recording (and the set) has no RMSE, and says why
-    from biomassfe.lab import element
+    from biomassfe.lab import replay as lab_replay
 
-    real = element.replay
+    real = lab_replay.replay
 
     def flaky(model, rec, **kw):
         if rec is recs[1]:
-            raise element.ConvergenceError("simulated failure")
+            raise lab_replay.ConvergenceError("simulated failure")
         return real(model, rec, **kw)
 
-    monkeypatch.setattr(element, "replay", flaky)
+    monkeypatch.setattr(lab_replay, "replay", flaky)
     why: list = []
     total, per = rmse(TRUE, recs, failures=why)
     assert per[1] is None and per[0] < 0.05 and total is None

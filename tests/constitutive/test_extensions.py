@@ -12,8 +12,9 @@ import pytest
 
 import constitutive
 from biomassfe.lab import programs as P
-from biomassfe.lab import run_program, simulate
-from biomassfe.lab.element import FIXED, HELD, Program, make_stage, stress
+from biomassfe.lab.driver import run_element
+from biomassfe.lab.output import run_program
+from biomassfe.lab.program import FIXED, HELD, Program, make_stage, stress
 from constitutive import ParameterError
 from constitutive.extensions import MECHANISMS, extend, mechanism_parameters
 
@@ -187,7 +188,7 @@ def test_creep_oedometer_hold_follows_the_log_time_law(base):
     # not creep; K0 stays (proportional-straining creep direction) within 1 %
     C, t_ref = 0.005, 10.0
     prog = _hold_program()
-    h = simulate(extend(base, "creep", C_alpha=C, t_ref=t_ref), prog)
+    h = run_element(extend(base, "creep", C_alpha=C, t_ref=t_ref), prog)
     hold = h.stage == 1
     t = h.time[hold] - h.time[hold][0]
     eps = 1.0 - h.F[hold][:, 0, 0]  # nominal axial strain since the hold started
@@ -202,7 +203,7 @@ def test_creep_oedometer_hold_follows_the_log_time_law(base):
     assert rt.max() / rt.min() < 1.1
     K = h.stress[hold][:, 1, 1] / h.stress[hold][:, 0, 0]
     assert abs(K[-1] / K[0] - 1.0) < 0.01
-    hb = simulate(base, prog)
+    hb = run_element(base, prog)
     assert abs(1.0 - hb.F[hb.stage == 1][-1, 0, 0]) < 1e-8
 
 
@@ -213,7 +214,7 @@ def test_creep_towards_the_stress_direction_relaxes_k0_in_a_hold(base):
     prog = _hold_program()
     drops, creep = [], []
     for omega in (0.0, 0.5, 1.0):
-        h = simulate(extend(base, "creep", C_alpha=0.005, t_ref=10.0, omega=omega), prog)
+        h = run_element(extend(base, "creep", C_alpha=0.005, t_ref=10.0, omega=omega), prog)
         hold = h.stage == 1
         K = h.stress[hold][:, 1, 1] / h.stress[hold][:, 0, 0]
         drops.append(1.0 - K[-1] / K[0])
@@ -227,10 +228,10 @@ def test_creep_towards_the_stress_direction_relaxes_k0_in_a_hold(base):
 def test_creep_relaxes_the_stress_in_a_strain_hold(base):
     # same law at constant strain: the skeleton unloads as the creep strain grows
     prog = _hold_program(hold=1e4, rows=20, control="strain")
-    h = simulate(extend(base, "creep", C_alpha=0.005, t_ref=10.0), prog)
+    h = run_element(extend(base, "creep", C_alpha=0.005, t_ref=10.0), prog)
     sa = -h.stress[h.stage == 1][:, 0, 0]
     assert np.all(np.diff(sa) < 0) and sa[-1] < 0.9 * sa[0]
-    hb = simulate(base, prog)
+    hb = run_element(base, prog)
     sb = -hb.stress[hb.stage == 1][:, 0, 0]
     assert rel(sb[-1], sb[0]) < 1e-9
 
@@ -261,7 +262,7 @@ def test_creep_restarts_after_a_load_increment(base):
     # loading rejuvenates (aging strain back towards 0): a second hold after a load doubling
     # creeps again at the young rate
     C, t_ref = 0.005, 10.0
-    h = simulate(extend(base, "creep", C_alpha=C, t_ref=t_ref),
+    h = run_element(extend(base, "creep", C_alpha=C, t_ref=t_ref),
                  _hold_program(levels=(25e3, 50e3), hold=1e4, rows=20))
     eps = 1.0 - h.F[:, 0, 0]
     t = h.time
@@ -324,9 +325,9 @@ def test_intergranular_strain_stiffens_after_reversals(base):
     # and the reloading tangent >= 5x the base's; after long monotonic reloading the response
     # is back to the base's (tangent within 10 %); m_R = 1 is the base exactly
     prog = P.oedometer((50e3, 25e3, 100e3), e0=1.0, rows_per_stage=40)
-    hb = simulate(base, prog)
-    h5 = simulate(extend(base, "small_strain_stiffness", m_R=5.0), prog)
-    h1 = simulate(extend(base, "small_strain_stiffness", m_R=1.0, chi=3.0), prog)
+    hb = run_element(base, prog)
+    h5 = run_element(extend(base, "small_strain_stiffness", m_R=5.0), prog)
+    h1 = run_element(extend(base, "small_strain_stiffness", m_R=1.0, chi=3.0), prog)
     ub, rb, fb = _tangents(hb)
     u5, r5, f5 = _tangents(h5)
     assert u5 > 2.5 * ub and r5 > 5.0 * rb
@@ -338,7 +339,7 @@ def test_intergranular_strain_stiffens_after_reversals(base):
 
 def test_intergranular_strain_stays_in_its_ball(base):
     m = extend(base, "small_strain_stiffness", m_R=5.0, R=1e-4)
-    h = simulate(m, P.simple_shear(10e3, 0.05, e0=1.0, rows_per_stage=10))
+    h = run_element(m, P.simple_shear(10e3, 0.05, e0=1.0, rows_per_stage=10))
     hn = np.linalg.norm(h.state.intergranular_strain[0])
     assert hn <= 1e-4 * (1 + 1e-12) and hn > 0.99e-4  # saturated after monotonic shear
 
@@ -350,18 +351,18 @@ def test_degradation_curve_multiplies_the_whole_response_after_a_reversal(base):
     # monotonic reloading the tangent is the base's (R = 1e-4: 5 %); m_R = 1 is the base bit
     # for bit
     prog = P.oedometer((50e3, 25e3, 100e3), e0=1.0, rows_per_stage=40)
-    hb = simulate(base, prog)
+    hb = run_element(base, prog)
     ub, rb, fb = _tangents(hb)
-    hs = simulate(extend(base, "small_strain_stiffness", law=1.0, m_R=5.0, R=5e-3), prog)
+    hs = run_element(extend(base, "small_strain_stiffness", law=1.0, m_R=5.0, R=5e-3), prog)
     us, rs, _ = _tangents(hs)
     assert us == pytest.approx(5.0 * ub, rel=0.03)
     assert rs == pytest.approx(5.0 * rb, rel=0.03)
-    hf = simulate(extend(base, "small_strain_stiffness", law=1.0, m_R=5.0, R=2e-5), prog)
+    hf = run_element(extend(base, "small_strain_stiffness", law=1.0, m_R=5.0, R=2e-5), prog)
     uf, rf, ff = _tangents(hf)
     assert rf == pytest.approx(rb, rel=0.03) and ub < uf < 1.5 * ub
-    hm = simulate(extend(base, "small_strain_stiffness", law=1.0, m_R=5.0, R=1e-4), prog)
+    hm = run_element(extend(base, "small_strain_stiffness", law=1.0, m_R=5.0, R=1e-4), prog)
     assert _tangents(hm)[2] == pytest.approx(fb, rel=0.05)
-    h1 = simulate(extend(base, "small_strain_stiffness", law=1.0, m_R=1.0, R=1e-3), prog)
+    h1 = run_element(extend(base, "small_strain_stiffness", law=1.0, m_R=1.0, R=1e-3), prog)
     assert np.array_equal(h1.stress, hb.stress)
     # the strain since the reversal restarts at each reversal: at the end of the reloading it
     # is the (logarithmic) reloading strain, not the total
@@ -462,7 +463,7 @@ def test_rate_dependence_raises_the_critical_stress_ratio_with_I(base):
     m = extend(base, "rate_dependence", dphi=dphi, I_0=I_0)
 
     def ratio(model, rate):
-        h = simulate(model, P.simple_shear(10e3, 0.5, e0=1.0, shear_rate_per_s=rate,
+        h = run_element(model, P.simple_shear(10e3, 0.5, e0=1.0, shear_rate_per_s=rate,
                                            rows_per_stage=20))
         return float(h.stress[-1, 0, 1] / h.stress[-1, 0, 0]), h.state
 
@@ -520,7 +521,7 @@ def test_particle_strain_is_the_compliance_times_the_stress_change(base):
     # is -c dp exactly (D_p = C : sigma_rate, tr D_p = -c p_rate); Newton tolerance 1e-9
     c = 1e-6
     m = extend(base, "particle_compliance", compliance_per_Pa=c)
-    h = simulate(m, P.isotropic(e0=1.0, to_pressure_Pa=50e3, rows_per_stage=10))
+    h = run_element(m, P.isotropic(e0=1.0, to_pressure_Pa=50e3, rows_per_stage=10))
     st = h.state
     total = math.log(np.linalg.det(h.F[-1]))
     skeleton = math.log((1 + st.skeleton_void_ratio[0]) / (1 + 1.0))
@@ -556,8 +557,8 @@ def test_mechanisms_are_objective_in_a_spinning_frame(base, name):
     prog = P.triaxial(20e3, 0.03, e0=0.5, max_strain_step=1e-4, rows_per_stage=10)
     omega = np.array([[0, -1, 0.5], [1, 0, -0.3], [-0.5, 0.3, 0]]) * (
         2 * math.pi / prog.duration_s)
-    h0 = simulate(m, prog)
-    h1 = simulate(m, dataclasses.replace(prog, frame=rotation(0.7, [1, 2, 3]),
+    h0 = run_element(m, prog)
+    h1 = run_element(m, dataclasses.replace(prog, frame=rotation(0.7, [1, 2, 3]),
                                          frame_spin=omega))
     assert rel(h1.stress, h0.stress) < 1e-3
 

@@ -14,7 +14,7 @@ import constitutive
 from biomassfe.diagnose.benchmark import case_specs, format_summary, summarise
 from biomassfe.diagnose.variants import VARIANTS
 from biomassfe.lab import programs
-from biomassfe.lab.element import run_program
+from biomassfe.lab.output import run_program
 
 BASE = constitutive.get("hypoplastic", "pine-as-ground")
 

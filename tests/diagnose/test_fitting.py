@@ -19,7 +19,7 @@ from biomassfe.calibration.fit import default_columns
 from biomassfe.diagnose import fitting
 from biomassfe.diagnose.replayer import ElementReplayer, Replayer, ReplayerSet, clean_start
 from biomassfe.lab import programs
-from biomassfe.lab.element import run_program
+from biomassfe.lab.output import run_program
 
 START = constitutive.load_parameters("pine-as-ground", model="hypoplastic")
 
@@ -110,7 +110,7 @@ def test_fast_replay_lengthens_its_steps_as_a_creep_hold_ages(monkeypatch):
     # 1.0e-3 of the range at most (6.8e-4 with steps held to a quarter of t_ref)
     from biomassfe.diagnose import replayer
     from biomassfe.diagnose.synthetic import make_case
-    from biomassfe.lab.element import without_seating
+    from biomassfe.lab.replay import without_seating
     from constitutive.extensions import extend
 
     rec = without_seating(make_case("creep", 20161739, index=0).recordings[0])

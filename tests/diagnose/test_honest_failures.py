@@ -10,7 +10,7 @@ import numpy as np
 
 import constitutive
 from biomassfe.calibration.fit import PENALTY, fit_parameters
-from biomassfe.lab import element
+from biomassfe.lab import replay as lab_replay
 from biomassfe.recordings import write_recording
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "lab"))
@@ -20,7 +20,7 @@ from test_replay_zero_load import oedometer_recording  # noqa: E402
 def _failing_simulate(real):
     def simulate(model, program, state=None, **kw):
         if program.name == "replay":
-            raise element.ConvergenceError("stage 'replay': Newton iteration did not converge "
+            raise lab_replay.ConvergenceError("stage 'replay': Newton iteration did not converge "
                                            "(singular Jacobian)", t=2000.0)
         return real(model, program, state, **kw)
     return simulate
@@ -33,7 +33,7 @@ def test_diagnose_refuses_a_recording_the_base_model_cannot_replay(tmp_path, cap
     kfs = constitutive.get("hypoplastic", "kfs-published")
     path = tmp_path / "oed.csv"
     write_recording(path, oedometer_recording(kfs))
-    monkeypatch.setattr(element, "simulate", _failing_simulate(element.simulate))
+    monkeypatch.setattr(lab_replay, "run_element", _failing_simulate(lab_replay.run_element))
     rc = main(["diagnose", str(path), "--model", "hypoplastic", "--params", "kfs-published",
                "--json", str(tmp_path / "out.json"), "--quiet"])
     err = capsys.readouterr().err

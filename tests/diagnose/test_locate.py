@@ -14,7 +14,7 @@ import pytest
 import constitutive
 from biomassfe.diagnose import locate
 from biomassfe.lab import programs
-from biomassfe.lab.element import run_program
+from biomassfe.lab.output import run_program
 
 MODEL = constitutive.get("hypoplastic", "pine-as-ground")
 

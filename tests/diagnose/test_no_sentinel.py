@@ -3,7 +3,7 @@
 Recording: the lab-like oedometer of ``tests/lab/test_replay_zero_load.py`` (Karlsruhe fine sand,
 0 -> 400 kPa -> 0, 81 rows, noise), diagnosed from the published set with ``h_s`` x 0.3 and
 only ``phi_c`` free, so that a structured mismatch remains which cohesion explains (delta BIC
-about -70, held-out gain about +90 % with these small budgets). The lab's ``simulate`` is made
+about -70, held-out gain about +90 % with these small budgets). The lab's ``run_element`` is made
 to raise its ``ConvergenceError`` for cohesion models: at every replay (the screen fails), or
 only inside the held-out check (the held-out fold fails).
 """
@@ -22,7 +22,7 @@ from biomassfe.calibration.fit import PENALTY
 from biomassfe.diagnose import pipeline
 from biomassfe.diagnose.pipeline import Settings, diagnose
 from biomassfe.diagnose.report import write_report
-from biomassfe.lab import element
+from biomassfe.lab import replay as lab_replay
 from biomassfe.recordings import read_recording, write_recording
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "lab"))
@@ -43,16 +43,16 @@ def path(tmp_path_factory):
 
 
 def _cohesion_fails(monkeypatch, when=lambda: True):
-    real = element.simulate
+    real = lab_replay.run_element
 
     def simulate(model, program, state=None, **kw):
         if program.name == "replay" and getattr(model, "mechanism", None) == "cohesion" \
                 and when():
-            raise element.ConvergenceError("stage 'replay': Newton iteration did not converge "
+            raise lab_replay.ConvergenceError("stage 'replay': Newton iteration did not converge "
                                            "(singular Jacobian)", t=2000.0)
         return real(model, program, state, **kw)
 
-    monkeypatch.setattr(element, "simulate", simulate)
+    monkeypatch.setattr(lab_replay, "run_element", simulate)
 
 
 def _run(path, **kw):

@@ -21,7 +21,7 @@ from biomassfe.calibration.fit import default_columns
 from biomassfe.diagnose.benchmark import case_specs
 from biomassfe.diagnose.replayer import ElementReplayer
 from biomassfe.diagnose.synthetic import make_case
-from biomassfe.lab.element import driving_paths, replay, without_seating
+from biomassfe.lab.replay import driving_paths, replay, without_seating
 
 NOISE = 0.01
 CASES = case_specs(1, 1)
@@ -136,7 +136,7 @@ def test_fitting_rows_are_not_picked_by_the_noise(case):
     # two thirds of the fitting rows, the driven columns' noise there about twice its RMS.
     # With the denoised paths' corners, the noise at the fitting rows is the noise anywhere.
     from biomassfe.diagnose.fitting import corner_rows, fit_rows
-    from biomassfe.lab.element import denoised_copy
+    from biomassfe.lab.replay import denoised_copy
 
     c, _ = case
     for rec in c.recordings:

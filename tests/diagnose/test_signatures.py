@@ -16,7 +16,7 @@ import constitutive
 from biomassfe.diagnose.fitting import column_ranges
 from biomassfe.diagnose.signatures import signatures
 from biomassfe.lab import programs
-from biomassfe.lab.element import run_program
+from biomassfe.lab.output import run_program
 from biomassfe.recordings import make_recording
 
 BASE = constitutive.get("hypoplastic", "pine-as-ground")

@@ -9,7 +9,7 @@ import pytest
 import constitutive
 from biomassfe.lab import programs as P
 from biomassfe.lab.cli import main, register, stress_value
-from biomassfe.lab.element import run_program
+from biomassfe.lab.output import run_program
 from biomassfe.lab.plot import plot_recording
 from biomassfe.recordings import read_recording
 

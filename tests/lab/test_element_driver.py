@@ -10,19 +10,10 @@ import pytest
 
 import constitutive
 from biomassfe.lab import programs as P
-from biomassfe.lab.element import (
-    FIXED,
-    ConvergenceError,
-    Program,
-    ProgramError,
-    Stop,
-    make_stage,
-    replay,
-    run_program,
-    simulate,
-    strain,
-    stress,
-)
+from biomassfe.lab.driver import ConvergenceError, run_element
+from biomassfe.lab.output import run_program
+from biomassfe.lab.program import FIXED, Program, ProgramError, Stop, make_stage, strain, stress
+from biomassfe.lab.replay import replay
 from biomassfe.recordings import read_recording, write_recording
 from constitutive.base import MaterialModel
 
@@ -53,7 +44,7 @@ def rel(a, b):
 # -- mixed control ------------------------------------------------------------------------
 def test_triaxial_radial_stress_is_held(sand):
     # mixed control: sigma_yy = sigma_zz = -cell at every row, to the Newton tolerance 1e-9
-    h = simulate(sand, P.triaxial(100e3, 0.1, e0=0.7))
+    h = run_element(sand, P.triaxial(100e3, 0.1, e0=0.7))
     assert np.abs(h.stress[:, 1, 1] + 100e3).max() < 1e-9 * 3e5
     assert np.abs(h.stress[:, 2, 2] + 100e3).max() < 1e-9 * 3e5
     # strain-controlled components: no shear, axial strain on target
@@ -62,7 +53,7 @@ def test_triaxial_radial_stress_is_held(sand):
 
 
 def test_oedometer_stress_levels_and_zero_radial_strain(sand):
-    h = simulate(sand, P.oedometer((300e3, 10e3), e0=0.6))
+    h = run_element(sand, P.oedometer((300e3, 10e3), e0=0.6))
     sa = -h.stress[:, 0, 0]
     assert sa.max() == pytest.approx(300e3, rel=1e-9)
     assert sa[-1] == pytest.approx(10e3, rel=1e-9)
@@ -70,14 +61,14 @@ def test_oedometer_stress_levels_and_zero_radial_strain(sand):
 
 
 def test_isotropic_stress_control_stays_isotropic(pine):
-    h = simulate(pine, P.isotropic(e0=1.2, to_pressure_Pa=50e3))
+    h = run_element(pine, P.isotropic(e0=1.2, to_pressure_Pa=50e3))
     s = h.stress
     assert np.abs(s[:, 0, 0] - s[:, 1, 1]).max() < 1e-8 * 50e3
     assert -s[-1, 0, 0] == pytest.approx(50e3, rel=1e-9)
 
 
 def test_simple_shear_normal_stress_constant_and_lateral_strains_zero(pine):
-    h = simulate(pine, P.simple_shear(10e3, 0.5, e0=1.2))
+    h = run_element(pine, P.simple_shear(10e3, 0.5, e0=1.2))
     assert np.abs(h.stress[:, 0, 0] + 10e3).max() < 1e-9 * 1e4
     assert np.abs(h.F[:, 1, 1] - 1).max() == 0.0 and np.abs(h.F[:, 2, 2] - 1).max() == 0.0
     # the shear is L = gamma_dot e_y (x) e_x: F_xy stays 0, F_yx = -gamma (compression +)
@@ -87,7 +78,7 @@ def test_simple_shear_normal_stress_constant_and_lateral_strains_zero(pine):
 
 def test_stops_land_exactly(sand, pine):
     # strain-controlled oedometer: the last step of each stage is stress controlled
-    h = simulate(sand, P.oedometer((100e3, 20e3), e0=0.7, control="strain"))
+    h = run_element(sand, P.oedometer((100e3, 20e3), e0=0.7, control="strain"))
     assert (-h.stress[:, 0, 0]).max() == pytest.approx(100e3, rel=1e-9)
     assert -h.stress[-1, 0, 0] == pytest.approx(20e3, rel=1e-9)
     # stress-controlled isotropic compression to a volumetric strain
@@ -100,7 +91,7 @@ def test_custom_mixed_stage(pine):
     st = make_stage(10.0, rows=5, substeps=4, xx=strain(-0.05), yy=stress(-2e3),
                     zz=strain(-0.01))
     prog = Program(test="triaxial", stages=(st,), e0=1.1, p0=2e3, control="axial_strain")
-    h = simulate(pine, prog)
+    h = run_element(pine, prog)
     assert np.abs(h.stress[1:, 1, 1] + 2e3).max() < 1e-9 * 2e4
     assert h.F[-1, 2, 2] == pytest.approx(0.99, rel=1e-13)
 
@@ -207,9 +198,9 @@ def test_rate_independence(sand):
 def test_rotated_frame_gives_rotated_stress(sand):
     # isotropy/frame covariance: controls in a frame R give R sigma R^T (Newton tol 1e-9)
     base = P.triaxial(100e3, 0.1, e0=0.7)
-    h0 = simulate(sand, base)
+    h0 = run_element(sand, base)
     R = rotation(0.7, [1, 2, 3])
-    h1 = simulate(sand, dataclasses.replace(base, frame=R))
+    h1 = run_element(sand, dataclasses.replace(base, frame=R))
     assert rel(h1.stress, h0.stress) < 1e-8
     rotated = np.einsum("ij,njk,lk->nil", R, h0.stress, R)
     assert rel(h1.stress_global, rotated) < 1e-8
@@ -226,8 +217,8 @@ def test_objectivity_in_a_spinning_frame_converges_second_order():
         base = P.triaxial(100e3, 0.04, e0=0.7, max_strain_step=step, rows_per_stage=20)
         omega = np.array([[0, -1, 0.5], [1, 0, -0.3], [-0.5, 0.3, 0]]) * (
             2 * math.pi / base.duration_s)
-        h0 = simulate(model, base)
-        h2 = simulate(model, dataclasses.replace(base, frame=R, frame_spin=omega))
+        h0 = run_element(model, base)
+        h2 = run_element(model, dataclasses.replace(base, frame=R, frame_spin=omega))
         errs.append(rel(h2.stress, h0.stress))
     assert errs[0] / errs[1] > 10.0  # 16 for second order
     assert errs[1] < 5e-5
@@ -240,7 +231,7 @@ def test_pure_rotation_rotates_the_stress(sand):
     s0 = -np.diag([3e5, 1e5, 2e5])
     prog = Program(test="triaxial", stages=(st,), e0=0.7, initial_stress=s0,
                    frame_spin=omega, control="axial_strain")
-    h = simulate(sand, prog)
+    h = run_element(sand, prog)
     Q = rotation(math.pi / 2, [0, 0, 1])
     assert rel(h.stress_global[-1], Q @ s0 @ Q.T) < 1e-4
     assert rel(h.stress[-1], s0) < 1e-4
@@ -266,14 +257,14 @@ class _Inert(MaterialModel):
 def test_newton_failure_raises_with_stage_and_time():
     prog = P.isotropic(e0=1.0, to_pressure_Pa=1e3)
     with pytest.raises(ConvergenceError, match=r"stage 'isotropic'.*t = 0 \.\. "):
-        simulate(_Inert(), prog)
+        run_element(_Inert(), prog)
 
 
 def test_unreached_stop_raises(sand):
     st = make_stage(10.0, rows=5, xx=strain(-0.001), stop=Stop("xx", -1e9))
     prog = Program(test="oedometer", stages=(st,), e0=0.7, control="axial_strain")
     with pytest.raises(ConvergenceError, match="without reaching its stop"):
-        simulate(sand, prog)
+        run_element(sand, prog)
 
 
 @pytest.mark.parametrize("build, argument", [

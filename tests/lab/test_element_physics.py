@@ -5,7 +5,9 @@ import pytest
 
 import constitutive
 from biomassfe.lab import programs as P
-from biomassfe.lab.element import Program, make_stage, run_program, simulate, strain
+from biomassfe.lab.driver import run_element
+from biomassfe.lab.output import run_program
+from biomassfe.lab.program import Program, make_stage, strain
 
 
 def pine(**kw):
@@ -32,7 +34,7 @@ def test_isotropic_compression_from_loosest_state_stays_on_e_i(control):
 def long_shear():
     # pine at 10 kPa normal stress, shear strain 4, from a dense and a loose start
     model = pine()
-    return model, {e0: simulate(model, P.simple_shear(10e3, 4.0, e0=e0, rows_per_stage=40))
+    return model, {e0: run_element(model, P.simple_shear(10e3, 4.0, e0=e0, rows_per_stage=40))
                    for e0 in (0.65, 1.2)}
 
 
@@ -90,10 +92,10 @@ def _strain_path(steps):
 def test_substepping_converges_as_rtol_shrinks():
     # adaptive Heun substepping (constitutive.hypoplastic): the error against rtol = 1e-9
     # decreases monotonically with rtol, about in proportion (within 3x of rtol)
-    ref = simulate(sand(rtol=1e-9, max_substeps=10**6), _strain_path(10)).stress
+    ref = run_element(sand(rtol=1e-9, max_substeps=10**6), _strain_path(10)).stress
     errs = []
     for rtol in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6):
-        s = simulate(sand(rtol=rtol), _strain_path(10)).stress
+        s = run_element(sand(rtol=rtol), _strain_path(10)).stress
         errs.append(np.abs(s - ref).max() / np.abs(ref).max())
         assert errs[-1] < 3 * rtol
     assert all(a > b for a, b in zip(errs, errs[1:], strict=False))
@@ -103,7 +105,7 @@ def test_euler_depends_on_the_step_size_adaptive_does_not():
     # thesis sec. 2.2.2: forward Euler is conditionally accurate; the adaptive integrator's
     # result does not depend on the driver's steps (to 2 rtol = 2e-4)
     def final(integrator, steps):
-        return simulate(sand(integrator=integrator), _strain_path(steps)).stress[-1]
+        return run_element(sand(integrator=integrator), _strain_path(steps)).stress[-1]
 
     for integrator, lo, hi in (("euler", 1e-2, None), ("adaptive", None, 2e-4)):
         a, b = final(integrator, 10), final(integrator, 1000)

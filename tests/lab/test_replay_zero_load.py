@@ -11,7 +11,8 @@ import constitutive
 from biomassfe.cli_checks import UsageError, check_recording_e0
 from biomassfe.lab import programs as P
 from biomassfe.lab.cli import main
-from biomassfe.lab.element import replay, run_program, seating
+from biomassfe.lab.output import run_program
+from biomassfe.lab.replay import replay, seating
 from biomassfe.recordings import read_recording, write_recording
 
 PEAK = 400e3
@@ -145,11 +146,10 @@ def test_fast_replay_seats_a_recording_as_the_exact_replay_does(kfs, replays):
     # the exact replay, several times slower) and matches the exact replay within 1e-3 of each
     # column's range at every row
     from biomassfe.diagnose.replayer import _fast_replay
-    from biomassfe.lab import element
 
     noisy, exact = replays[0], replays[1]
     assert seating(noisy).rows >= 1
-    fast = _fast_replay(element, kfs, noisy)
+    fast = _fast_replay(kfs, noisy)
     assert fast.n == noisy.n
     for c in ("axial_strain", "radial_stress_Pa", "void_ratio"):
         off = np.abs(fast.columns[c] - exact.columns[c]) / np.ptp(exact.columns[c])

@@ -12,16 +12,9 @@ import constitutive
 from biomassfe.calibration.fit import default_columns, rmse, subsample
 from biomassfe.lab import programs as P
 from biomassfe.lab.cli import main
-from biomassfe.lab.element import (
-    FIXED,
-    HELD,
-    Program,
-    make_stage,
-    replay,
-    run_program,
-    strain,
-    stress,
-)
+from biomassfe.lab.output import run_program
+from biomassfe.lab.program import FIXED, HELD, Program, make_stage, strain, stress
+from biomassfe.lab.replay import replay
 from biomassfe.recordings import RecordingError, read_recording, write_recording
 
 DATA = Path(__file__).resolve().parents[1] / "data"

@@ -18,7 +18,7 @@ import pytest
 
 import constitutive
 import meshes
-from biomassfe.lab import element
+from biomassfe.lab import output, program
 from biomassfe.solver import Fix, Solver, SolverOptions, Stage
 
 RADIUS, HEIGHT = 0.05, 0.02
@@ -32,11 +32,11 @@ def lid_velocity(t):
 
 
 def lab_oedometer(model):
-    stage = element.make_stage(STRAIN / RATE, rows=100, substeps=20,
-                               xx=element.strain(rate=-RATE))
-    program = element.Program(test="oedometer", stages=(stage,), e0=E0, p0=P0,
-                              control="axial_strain; radial_strain zero")
-    return element.run_program(model, program)
+    stage = program.make_stage(STRAIN / RATE, rows=100, substeps=20,
+                               xx=program.strain(rate=-RATE))
+    prog = program.Program(test="oedometer", stages=(stage,), e0=E0, p0=P0,
+                           control="axial_strain; radial_strain zero")
+    return output.run_program(model, prog)
 
 
 def test_fe_oedometer_matches_the_element_lab():
