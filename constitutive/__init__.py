@@ -19,9 +19,18 @@ from . import (  # noqa: E402, F401
     von_mises,
 )
 from .base import (  # noqa: E402
+    CONVERGED,
+    MAJORITY,
+    MEAN,
+    RESET,
+    SOLID_FRACTION,
     MaterialModel,
     ParameterError,
+    PointError,
     State,
+    UpdateError,
+    UpdateResult,
+    Variable,
     available,
     check_finite,
     get,
@@ -33,9 +42,18 @@ from .parametersets import load as load_parameters  # noqa: E402
 from .parametersets import parameter_sets  # noqa: E402
 
 __all__ = [
+    "CONVERGED",
+    "MAJORITY",
+    "MEAN",
+    "RESET",
+    "SOLID_FRACTION",
     "MaterialModel",
     "ParameterError",
+    "PointError",
     "State",
+    "UpdateError",
+    "UpdateResult",
+    "Variable",
     "available",
     "check_finite",
     "get",

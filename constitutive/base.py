@@ -3,10 +3,14 @@
 A model is a small object registered under a name. It holds validated parameters (a frozen
 dataclass) and works on arrays of N material points at once:
 
+* ``state_variables()`` declares every state array: its trailing shape and how a remesh
+  carries it to a new mesh (:class:`Variable`),
 * ``initial_state(n, stress, void_ratio)`` returns a :class:`State` of arrays,
 * ``update(state, D, W, dt)`` advances the state in place over one step, given the rate of
-  deformation ``D`` and spin ``W`` (both ``(n, 3, 3)``, 1/s); the objective (Jaumann) correction
-  lives inside ``update``,
+  deformation ``D`` and spin ``W`` (both ``(n, 3, 3)``, 1/s), and returns an
+  :class:`UpdateResult` (what the update has to report besides the new state); the objective
+  (Jaumann) correction lives inside ``update``; a point whose state cannot be continued raises
+  :class:`UpdateError` naming it,
 * ``wave_speed(state)`` returns ``(n,)`` in m/s for the stable time step.
 
 Conventions (all models): SI units, Cauchy stress, tension positive. The void ratio evolves
@@ -92,12 +96,71 @@ def parameter_bounds(params_cls: type) -> dict[str, tuple[float | None, float | 
     return out
 
 
+#: how a remesh carries a state array to the new mesh (:attr:`Variable.transfer`):
+#: the volume-weighted mean of the old points a new point overlaps (stresses, internal variables)
+MEAN = "mean"
+#: the weighted majority of a flag (grains out of contact)
+MAJORITY = "majority"
+#: the void ratio: its solid fraction ``1 / (1 + e)`` is averaged, which keeps the mass
+SOLID_FRACTION = "solid_fraction"
+#: zero on the new mesh: a diagnostic counter of the last update, which the next one rewrites
+RESET = "reset"
+TRANSFERS = (MEAN, MAJORITY, SOLID_FRACTION, RESET)
+
+
+@dataclasses.dataclass(frozen=True)
+class Variable:
+    """One declared state array: its trailing shape (the point index comes first) and how a
+    remesh carries it to the new mesh (one of :data:`TRANSFERS`)."""
+
+    shape: tuple[int, ...] = ()
+    transfer: str = MEAN
+
+    def __post_init__(self):
+        if self.transfer not in TRANSFERS:
+            raise ValueError(f"Variable.transfer = {self.transfer!r}; allowed: {TRANSFERS}")
+
+
+#: the two arrays every model holds
+STRESS_AND_VOID_RATIO = {"stress": Variable((3, 3)), "void_ratio": Variable((), SOLID_FRACTION)}
+
+
+@dataclasses.dataclass(frozen=True)
+class UpdateResult:
+    """What one ``update`` reports besides the new state.
+
+    Attributes:
+        unconverged: how often the local iteration or substepping stopped at its limit without
+            meeting its tolerance (0: every point met it). Such a state is usable but less
+            accurate than asked for; the element lab refuses the step.
+    """
+
+    unconverged: int = 0
+
+
+#: the result of an update with nothing to report
+CONVERGED = UpdateResult()
+
+
+class PointError(Exception):
+    """An update that failed at one point; ``point`` is its index in the state (a solver
+    names the cell from it)."""
+
+    def __init__(self, message: str, point: int):
+        super().__init__(message)
+        self.point = int(point)
+
+
+class UpdateError(PointError, FloatingPointError):
+    """An update could not continue the state of a point (not finite, void ratio <= 0)."""
+
+
 class State:
     """Arrays describing N material points; every array has the point index first.
 
     Fields are reached as attributes (``state.stress``, ``state.void_ratio``). Models declare
-    their fields by name and trailing shape (``Model.state_variables()``) so a solver can
-    allocate, write out and transfer them generically on remeshing.
+    their fields (``Model.state_variables()``, :class:`Variable`) so a solver can allocate,
+    write out and transfer them generically on remeshing.
     """
 
     __slots__ = ("fields",)
@@ -172,9 +235,9 @@ class MaterialModel:
         self.params = params
 
     # -- declared state ------------------------------------------------------------------
-    def state_variables(self) -> dict[str, tuple[int, ...]]:
-        """Name -> trailing shape of every state array (the point index comes first)."""
-        return {"stress": (3, 3), "void_ratio": ()}
+    def state_variables(self) -> dict[str, Variable]:
+        """Name -> :class:`Variable` (trailing shape, transfer) of every state array."""
+        return dict(STRESS_AND_VOID_RATIO)
 
     def _extra_state(self, n: int) -> dict[str, np.ndarray]:
         return {}
@@ -208,7 +271,7 @@ class MaterialModel:
         """Bulk (dry) density rho_p / (1 + e) in kg/m3."""
         return self.params.particle_density / (1.0 + state.void_ratio)
 
-    def update(self, state: State, D: np.ndarray, W: np.ndarray, dt: float) -> None:
+    def update(self, state: State, D: np.ndarray, W: np.ndarray, dt: float) -> UpdateResult:
         raise NotImplementedError
 
     def wave_speed(self, state: State) -> np.ndarray:
@@ -293,7 +356,7 @@ def von_mises_q(stress: np.ndarray) -> np.ndarray:
 
 
 def check_finite(model: str, state: State) -> None:
-    """Raise ``FloatingPointError`` naming the first point whose state is not finite."""
+    """Raise :class:`UpdateError` naming the first point whose state is not finite."""
     for k, v in state.fields.items():
         # the whole field first (called after every update: one point's update costs
         # microseconds); the point only when it fails
@@ -302,4 +365,4 @@ def check_finite(model: str, state: State) -> None:
         bad = ~np.isfinite(v.reshape(v.shape[0], -1)).all(axis=1)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise FloatingPointError(f"{model}: non-finite {k} at point {i} after update")
+            raise UpdateError(f"{model}: non-finite {k} at point {i} after update", i)

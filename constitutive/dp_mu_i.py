@@ -86,8 +86,9 @@ the same algorithm as numpy array operations; it is the readable reference, not 
 plugin takes: ``tests/constitutive/test_dp_mu_i_kernel.py`` checks that both give the same
 state (1e-10 relative) and the same errors, and ``benchmarks/bench_constitutive.py`` times
 both. A step that fails -- a return that does not converge (:class:`ReturnMappingError`) or a
-non-finite result (``FloatingPointError``, naming the field and the first point) -- raises and
-leaves the plugin's state as it was before the step; an update never returns a NaN.
+non-finite result (:class:`~constitutive.base.UpdateError`, naming the field and the first
+point) -- raises and leaves the plugin's state as it was before the step; an update never
+returns a NaN.
 """
 
 from __future__ import annotations
@@ -99,10 +100,17 @@ import numpy as np
 
 from . import _dp_mu_i_kernel as _kernel
 from .base import (
+    CONVERGED,
     I3,
+    RESET,
+    STRESS_AND_VOID_RATIO,
     MaterialModel,
     ParameterError,
+    PointError,
     State,
+    UpdateError,
+    UpdateResult,
+    Variable,
     bound,
     check_bounds,
     check_finite,
@@ -115,8 +123,9 @@ from .linear_elastic import advance_void_ratio, check_kinematics, elastic_trial,
 _MEASURES = ("tau", "q")
 
 
-class ReturnMappingError(RuntimeError):
-    """The local Newton iteration did not converge within ``max_iterations``."""
+class ReturnMappingError(PointError, RuntimeError):
+    """The local Newton iteration did not converge within ``max_iterations`` (``point``: the
+    first point that did not)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -292,9 +301,10 @@ def update_numpy(model: DPMuI, state: State, D, W, dt: float) -> None:
                                               G[ic])
             if not ok.all():
                 bad = ic[~ok]
+                first = int(bad[0])
                 raise ReturnMappingError(
                     f"dp_mu_i: return mapping did not converge in {prm.max_iterations} "
-                    f"iterations at {bad.size} point(s), first point {int(bad[0])}")
+                    f"iterations at {bad.size} point(s), first point {first}", first)
             ratio = tau / tau_tr[ic]
             trial[ic] = -p[:, None, None] * I3 + ratio[:, None, None] * s[ic]
             p_new[ic] = p
@@ -325,8 +335,9 @@ class DPMuI(MaterialModel):
         self._constants = _kernel.packed(self.params)
 
     def state_variables(self):
-        return {"stress": (3, 3), "void_ratio": (), "mu": (), "inertial_number": (),
-                "plastic_shear_strain": (), "newton_iterations": ()}
+        # ``newton_iterations`` of the last update is a diagnostic: every update rewrites it
+        return {**STRESS_AND_VOID_RATIO, "mu": Variable(()), "inertial_number": Variable(()),
+                "plastic_shear_strain": Variable(()), "newton_iterations": Variable((), RESET)}
 
     def _extra_state(self, n):
         return {"mu": np.full(n, self.params.mu_s), "inertial_number": np.zeros(n),
@@ -348,12 +359,12 @@ class DPMuI(MaterialModel):
         dD = deviator(np.asarray(D, dtype=float))
         return self.params.rate_factor * np.sqrt(np.einsum("nij,nij->n", dD, dD))
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> UpdateResult:
         """Advance ``state`` over ``dt`` with the compiled kernel (equations: module docstring).
 
         On a return that does not converge (:class:`ReturnMappingError`) or a non-finite
-        result (``FloatingPointError``, naming the field and the first point) the state is put
-        back as it was before the step.
+        result (:class:`~constitutive.base.UpdateError`, naming the field and the first point)
+        the state is put back as it was before the step.
         """
         shape = state.stress.shape
         D = np.ascontiguousarray(D, dtype=float)
@@ -372,12 +383,12 @@ class DPMuI(MaterialModel):
         if n_fail:
             error = ReturnMappingError(
                 f"dp_mu_i: return mapping did not converge in {prm.max_iterations} "
-                f"iterations at {n_fail} point(s), first point {first}")
+                f"iterations at {n_fail} point(s), first point {first}", first)
         else:
             for name, i in zip(_kernel.FIELDS, bad, strict=False):
                 if i >= 0:
-                    error = FloatingPointError(
-                        f"{self.name}: non-finite {name} at point {i} after update")
+                    error = UpdateError(
+                        f"{self.name}: non-finite {name} at point {i} after update", i)
                     break
         if error is not None:
             n = state.n
@@ -389,6 +400,7 @@ class DPMuI(MaterialModel):
                 a[...] = b
         if error is not None:
             raise error
+        return CONVERGED
 
     def wave_speed(self, state: State) -> np.ndarray:
         K, G = self.params.moduli(-trace(state.stress) / 3.0)

@@ -38,7 +38,7 @@ With :attr:`Hypoplastic.densest_limit` (flows of a loose charge) a point denser 
 densest state at its pressure, ``e < e_d(p)``, gets the pressure at which its void ratio is the
 densest one, ``p_d = h_s / 3 (ln(e_d0 / e))^(1/n)``.
 An update never returns NaN: a state that cannot be continued (void ratio <= 0, overflow)
-raises ``FloatingPointError`` naming the point.
+raises :class:`~constitutive.base.UpdateError` naming the point.
 """
 
 from __future__ import annotations
@@ -49,7 +49,20 @@ import math
 import numba
 import numpy as np
 
-from .base import MaterialModel, ParameterError, State, bound, check_bounds, register
+from .base import (
+    MAJORITY,
+    RESET,
+    STRESS_AND_VOID_RATIO,
+    MaterialModel,
+    ParameterError,
+    State,
+    UpdateError,
+    UpdateResult,
+    Variable,
+    bound,
+    check_bounds,
+    register,
+)
 
 _INTEGRATORS = ("euler", "adaptive")
 
@@ -417,8 +430,6 @@ class Hypoplastic(MaterialModel):
     def __init__(self, params=None, **overrides):
         super().__init__(params, **overrides)
         self._prm = self.params.as_array()
-        #: points that reached ``max_substeps`` without meeting ``rtol`` in the last update
-        self.last_unconverged = 0
         #: a point compacted below the densest state at its pressure (``e < e_d(p)``) gets the
         #: pressure of the densest compression line at its void ratio, ``p_d = h_s / 3
         #: (ln(e_d0 / e))^(1/n)`` (off by default, as in the lab: a dense sand is often
@@ -430,7 +441,10 @@ class Hypoplastic(MaterialModel):
         self.densest_limit = False
 
     def state_variables(self):
-        return {"stress": (3, 3), "void_ratio": (), "detached": (), "substeps": ()}
+        # ``substeps`` counts the substeps of the last update at each point (a diagnostic:
+        # every update rewrites it, none reads it)
+        return {**STRESS_AND_VOID_RATIO, "detached": Variable((), MAJORITY),
+                "substeps": Variable((), RESET)}
 
     def _extra_state(self, n):
         return {"detached": np.zeros(n, dtype=bool), "substeps": np.zeros(n, dtype=np.int64)}
@@ -450,7 +464,9 @@ class Hypoplastic(MaterialModel):
         p = -np.trace(state.stress, axis1=1, axis2=2) / 3.0
         return self.params.limit_void_ratios(p)
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> UpdateResult:
+        """Advance ``state`` over ``dt``; ``unconverged`` counts the substeps accepted at
+        ``max_substeps`` above ``rtol``."""
         D = np.ascontiguousarray(D, dtype=float)
         W = np.ascontiguousarray(W, dtype=float)
         if D.shape != state.stress.shape or W.shape != state.stress.shape:
@@ -460,13 +476,13 @@ class Hypoplastic(MaterialModel):
         n_fail, bad = _update_kernel(state.stress, state.void_ratio, D, W, float(dt), self._prm,
                                      p.integrator == "adaptive", p.rtol, int(p.max_substeps),
                                      state.detached, state.substeps, self.densest_limit)
-        self.last_unconverged = int(n_fail)
         if bad >= 0:
-            raise FloatingPointError(
+            raise UpdateError(
                 f"hypoplastic: point {bad} left the admissible state (void ratio "
                 f"{state.void_ratio[bad]:.4g}, stress trace {np.trace(state.stress[bad]):.4g} Pa) "
                 f"in a step of {dt:.3g} s with |D| = {np.linalg.norm(D[bad]):.3g} 1/s; "
-                "the compression exceeds what the grains can take or the step is too large")
+                "the compression exceeds what the grains can take or the step is too large", bad)
+        return UpdateResult(unconverged=int(n_fail))
 
     def wave_speed(self, state: State) -> np.ndarray:
         out = np.empty(state.n)

@@ -28,7 +28,18 @@ import dataclasses
 
 import numpy as np
 
-from .base import I3, MaterialModel, State, bound, check_bounds, check_finite, register, trace
+from .base import (
+    CONVERGED,
+    I3,
+    MaterialModel,
+    State,
+    UpdateResult,
+    bound,
+    check_bounds,
+    check_finite,
+    register,
+    trace,
+)
 
 
 # -- shared elastic helpers (vectorised over the leading point index) -----------------------
@@ -126,12 +137,13 @@ class LinearElastic(MaterialModel):
 
     Parameters = LinearElasticParameters
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> UpdateResult:
         D, W = check_kinematics(state, D, W)
         lam, G = self.params.lame
         state.stress = elastic_trial(state.stress, D, W, dt, lam, G)
         advance_void_ratio(state.void_ratio, D, dt)
         check_finite(self.name, state)
+        return CONVERGED
 
     def wave_speed(self, state: State) -> np.ndarray:
         K, G = self.params.bulk_and_shear

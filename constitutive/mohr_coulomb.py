@@ -42,7 +42,18 @@ import math
 
 import numpy as np
 
-from .base import MaterialModel, ParameterError, State, bound, check_bounds, check_finite, register
+from .base import (
+    STRESS_AND_VOID_RATIO,
+    MaterialModel,
+    ParameterError,
+    State,
+    UpdateResult,
+    Variable,
+    bound,
+    check_bounds,
+    check_finite,
+    register,
+)
 from .linear_elastic import (
     advance_void_ratio,
     bulk_and_shear,
@@ -151,21 +162,23 @@ def _return_principal(sig, K, G, sphi, spsi, cc):
     return out, code
 
 
+@dataclasses.dataclass(frozen=True)
+class MohrCoulombResult(UpdateResult):
+    """An update's result with the return each point took: ``return_type`` 0 elastic, 1 plane,
+    2 compression edge, 3 extension edge, 4 apex, 5 tension cut-off only."""
+
+    return_type: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int8))
+
+
 @register("mohr_coulomb")
 class MohrCoulomb(MaterialModel):
     """Non-associated elastic-perfectly plastic Mohr-Coulomb; see the module docstring."""
 
     Parameters = MohrCoulombParameters
 
-    def __init__(self, params=None, **overrides):
-        super().__init__(params, **overrides)
-        #: return type of each point in the last update: 0 elastic, 1 plane, 2 compression edge,
-        #: 3 extension edge, 4 apex, 5 tension cut-off only
-        self.last_return = np.zeros(0, dtype=np.int8)
-
     def state_variables(self):
-        return {"stress": (3, 3), "void_ratio": (), "plastic_volumetric_strain": (),
-                "plastic_shear_strain": ()}
+        return {**STRESS_AND_VOID_RATIO, "plastic_volumetric_strain": Variable(()),
+                "plastic_shear_strain": Variable(())}
 
     def _extra_state(self, n):
         return {"plastic_volumetric_strain": np.zeros(n), "plastic_shear_strain": np.zeros(n)}
@@ -182,7 +195,7 @@ class MohrCoulomb(MaterialModel):
         s1, s3 = ev[:, 2], ev[:, 0]
         return (s1 - s3) + (s1 + s3) * sphi - 2.0 * self.params.c * cphi
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> MohrCoulombResult:
         D, W = check_kinematics(state, D, W)
         p = self.params
         K, G = bulk_and_shear(p.E, p.nu)
@@ -216,9 +229,9 @@ class MohrCoulomb(MaterialModel):
             Vc = V[changed]
             trial[changed] = np.einsum("nij,nj,nkj->nik", Vc, asc, Vc)
         state.stress = trial
-        self.last_return = code
         advance_void_ratio(state.void_ratio, D, dt)
         check_finite(self.name, state)
+        return MohrCoulombResult(return_type=code)
 
     def wave_speed(self, state: State) -> np.ndarray:
         K, G = bulk_and_shear(self.params.E, self.params.nu)

@@ -23,7 +23,19 @@ import math
 
 import numpy as np
 
-from .base import MaterialModel, State, bound, check_bounds, check_finite, deviator, register
+from .base import (
+    CONVERGED,
+    STRESS_AND_VOID_RATIO,
+    MaterialModel,
+    State,
+    UpdateResult,
+    Variable,
+    bound,
+    check_bounds,
+    check_finite,
+    deviator,
+    register,
+)
 from .linear_elastic import (
     advance_void_ratio,
     bulk_and_shear,
@@ -56,12 +68,12 @@ class VonMises(MaterialModel):
     Parameters = VonMisesParameters
 
     def state_variables(self):
-        return {"stress": (3, 3), "void_ratio": (), "plastic_strain": ()}
+        return {**STRESS_AND_VOID_RATIO, "plastic_strain": Variable(())}
 
     def _extra_state(self, n):
         return {"plastic_strain": np.zeros(n)}
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> UpdateResult:
         D, W = check_kinematics(state, D, W)
         p = self.params
         lam, G = lame(p.E, p.nu)
@@ -77,6 +89,7 @@ class VonMises(MaterialModel):
         state.stress = trial
         advance_void_ratio(state.void_ratio, D, dt)
         check_finite(self.name, state)
+        return CONVERGED
 
     def yield_function(self, stress) -> np.ndarray:
         """``sqrt(3 J2) - sqrt(3) c`` in Pa (<= 0 admissible)."""

@@ -26,7 +26,7 @@ import dataclasses
 
 import numpy as np
 
-from ..base import State, check_bounds
+from ..base import State, UpdateResult, check_bounds
 from .common import ExtendedModel, check_shapes, param
 
 
@@ -70,14 +70,15 @@ class Cohesion(ExtendedModel):
         self._shift(st.stress, -1.0)
         return st
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> UpdateResult:
         D, W = check_shapes(state, D, W)
         self._shift(state.stress, 1.0)
         try:
-            self._base_update(state, D, W, dt)
+            result = self._base_update(state, D, W, dt)
         finally:
             self._shift(state.stress, -1.0)
         self._check(state)
+        return result
 
     def wave_speed(self, state: State) -> np.ndarray:
         shifted = state.copy()

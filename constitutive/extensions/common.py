@@ -19,7 +19,15 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..base import MaterialModel, ParameterError, State, bound, check_finite
+from ..base import (
+    MaterialModel,
+    ParameterError,
+    State,
+    UpdateResult,
+    Variable,
+    bound,
+    check_finite,
+)
 
 I3 = np.eye(3)
 SQ2 = math.sqrt(2.0)
@@ -104,8 +112,7 @@ class ExtendedModel(MaterialModel):
     Instance attributes: ``base`` (the wrapped model), ``mechanism_params`` (validated
     ``Parameters``), ``extra`` (their values as a dict), ``params`` (the *base* parameters, so
     that everything reading ``model.params.particle_density`` keeps working), ``name``
-    (``"<base>+<mechanism>"``) and ``last_unconverged`` (points of the last update whose local
-    iteration or substepping missed its tolerance; the element lab refuses such steps).
+    (``"<base>+<mechanism>"``).
     """
 
     mechanism: ClassVar[str] = ""
@@ -140,22 +147,21 @@ class ExtendedModel(MaterialModel):
         self.params = base.params
         self.extra = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
         self.name = f"{base.name}+{self.mechanism}"
-        self.last_unconverged = 0
         clash = set(self.own_state_variables()) & set(base.state_variables())
         if clash:
             raise ValueError(f"{self.mechanism}: state variables {sorted(clash)} already "
                              f"belong to the base model {base.name!r} (same mechanism twice?)")
 
     # -- declared state --------------------------------------------------------------------
-    def own_state_variables(self) -> dict[str, tuple[int, ...]]:
-        """The mechanism's internal variables (name -> trailing shape)."""
+    def own_state_variables(self) -> dict[str, Variable]:
+        """The mechanism's internal variables (name -> :class:`~constitutive.base.Variable`)."""
         return {}
 
     def _own_initial_state(self, state: State) -> dict[str, np.ndarray]:
         """Initial values of the own variables, given the base's initial state."""
         return {}
 
-    def state_variables(self) -> dict[str, tuple[int, ...]]:
+    def state_variables(self) -> dict[str, Variable]:
         out = dict(self.base.state_variables())
         out.update(self.own_state_variables())
         return out
@@ -167,16 +173,15 @@ class ExtendedModel(MaterialModel):
         return State(**fields)
 
     # -- contract ----------------------------------------------------------------------------
-    def update(self, state: State, D: np.ndarray, W: np.ndarray, dt: float) -> None:
+    def update(self, state: State, D: np.ndarray, W: np.ndarray, dt: float) -> UpdateResult:
         raise NotImplementedError
 
     def wave_speed(self, state: State) -> np.ndarray:
         # every mechanism here softens the skeleton or leaves it alone unless it says otherwise
         return self.base.wave_speed(state)
 
-    def _base_update(self, state: State, D, W, dt: float) -> None:
-        self.base.update(state, D, W, dt)
-        self.last_unconverged = int(getattr(self.base, "last_unconverged", 0))
+    def _base_update(self, state: State, D, W, dt: float) -> UpdateResult:
+        return self.base.update(state, D, W, dt)
 
     def _check(self, state: State) -> None:
         check_finite(self.name, state)
@@ -212,10 +217,7 @@ def rate_tangent(base: MaterialModel, state: State, delta: float = 1e-7
     trial = state.take(rep)
     dirs = np.concatenate([BASIS[:, None], -BASIS[:, None]], axis=1).reshape(12, 3, 3)
     D = np.broadcast_to(dirs * delta, (n, 12, 3, 3)).reshape(12 * n, 3, 3).copy()
-    saved = getattr(base, "last_unconverged", None)
     base.update(trial, D, np.zeros_like(D), 1.0)
-    if saved is not None:
-        base.last_unconverged = saved
     r = to_mandel(trial.stress - state.stress[rep]).reshape(n, 6, 2, 6) / delta
     L = np.swapaxes(0.5 * (r[:, :, 0] - r[:, :, 1]), 1, 2)  # [point, component, direction]
     N = 0.5 * (r[:, :, 0] + r[:, :, 1]).mean(axis=1)

@@ -75,7 +75,7 @@ import math
 import numba
 import numpy as np
 
-from ..base import State, check_bounds
+from ..base import State, UpdateError, UpdateResult, Variable, check_bounds
 from ..hypoplastic import Hypoplastic
 from .common import (
     ExtendedModel,
@@ -140,7 +140,7 @@ class Creep(ExtendedModel):
     time_scale_ages = True
 
     def own_state_variables(self):
-        return {"aging_strain": ()}
+        return {"aging_strain": Variable(())}
 
     def _own_initial_state(self, state: State):
         return {"aging_strain": np.zeros(state.n)}
@@ -161,11 +161,10 @@ class Creep(ExtendedModel):
             _turn_towards_stress(sig, m, self.omega)
         return m
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> UpdateResult:
         D, W = check_shapes(state, D, W)
         if self.C_alpha == 0.0:
-            self._base_update(state, D, W, dt)
-            return
+            return self._base_update(state, D, W, dt)
         dt = float(dt)
         n = state.n
         e0 = state.void_ratio.copy()
@@ -179,11 +178,12 @@ class Creep(ExtendedModel):
         step = np.empty(n)
         _creep_split(state.stress, e0, state.aging_strain, D, m, self.C_alpha, self.t_ref,
                      self.p_floor, dt, Ds, step)
-        self._base_update(state, Ds, W, dt)
+        result = self._base_update(state, Ds, W, dt)
         bad = _creep_finish(state.void_ratio, e0, D, Ds, m, dt, state.aging_strain, step)
         if bad >= 0:
-            raise FloatingPointError(f"{self.name}: non-finite creep state at point {bad} in a "
-                                     f"step of {dt:.3g} s")
+            raise UpdateError(f"{self.name}: non-finite creep state at point {bad} in a step of "
+                              f"{dt:.3g} s", bad)
+        return result
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -526,13 +526,11 @@ def compliance_update(S, E, Dm, Wm, dt, prm, C, c_max, adaptive, rtol, max_sub, 
     map (the number of substeps changes), the best iterate is accepted if its residual is within
     ``c_max rtol |sigma|``, the integrator's own resolution. ``E`` is the skeleton's void
     ratio; ``c_max`` the largest eigenvalue of ``C`` (round-off floor of the tolerance).
-    Returns (points unconverged: Newton or substepping, first bad point or -1, most Newton
-    iterations).
+    Returns (points unconverged: Newton or substepping, first bad point or -1).
     """
     p_floor = prm[10]
     n_fail = 0
     first_bad = -1
-    most = 0
     s = np.empty(6)
     d = np.zeros(6)
     rp = np.empty(6)
@@ -696,7 +694,6 @@ def compliance_update(S, E, Dm, Wm, dt, prm, C, c_max, adaptive, rtol, max_sub, 
             converged = gbest <= tl_jump
             gn, nf, bad = _split_residual(S, E, i, Wm, xb, xt, C, dt, prm, adaptive, rtol,
                                           max_sub, S1, E1, D1, det1, ns1, w, rp, rm, t3, g)
-        most = max(most, it)
         if not converged or nf > 0:
             n_fail += 1
         if bad and first_bad < 0:
@@ -707,7 +704,7 @@ def compliance_update(S, E, Dm, Wm, dt, prm, C, c_max, adaptive, rtol, max_sub, 
         E[i] = E1[0]
         detached[i] = det1[0]
         nsub[i] = ns1[0]
-    return n_fail, first_bad, most
+    return n_fail, first_bad
 
 
 # -- cache hygiene ----------------------------------------------------------------------------

@@ -40,7 +40,7 @@ packing of uniformly compressed particles is geometrically the same packing, so 
 density factors (pyknotropy, limit void ratios) see the arrangement, not the particle volume.
 Hence the peak strength of a drained test stays the base's and only the strain to reach it
 grows. A step that would compress the material beyond its pore space (``void_ratio <= 0``:
-far too compliant particles for the stress) raises ``FloatingPointError``.
+far too compliant particles for the stress) raises :class:`~constitutive.base.UpdateError`.
 
 ``compliance_per_Pa = 0``: ``D_s = D``, the base update unchanged (bit for bit).
 """
@@ -53,7 +53,7 @@ import math
 import numba
 import numpy as np
 
-from ..base import State, check_bounds
+from ..base import State, UpdateError, UpdateResult, Variable, check_bounds
 from ..hypoplastic import Hypoplastic
 from .common import (
     ONE6,
@@ -106,11 +106,9 @@ class ParticleCompliance(ExtendedModel):
         self.c = float(mp.compliance_per_Pa)
         self.C = compliance_matrix(self.c, float(mp.nu_p))
         self.c_max = float(np.linalg.eigvalsh(self.C).max())
-        #: Newton iterations of the last update (most over its points)
-        self.last_iterations = 0
 
     def own_state_variables(self):
-        return {"skeleton_void_ratio": ()}
+        return {"skeleton_void_ratio": Variable(())}
 
     def _own_initial_state(self, state: State):
         return {"skeleton_void_ratio": state.void_ratio.copy()}
@@ -121,41 +119,42 @@ class ParticleCompliance(ExtendedModel):
         fields["void_ratio"] = fields.pop("skeleton_void_ratio")
         return State(**fields)
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> UpdateResult:
         D, W = check_shapes(state, D, W)
         if self.c == 0.0:
-            self._base_update(state, D, W, dt)
+            result = self._base_update(state, D, W, dt)
             state.skeleton_void_ratio[:] = state.void_ratio
-            return
+            return result
         dt = float(dt)
         e0 = state.void_ratio.copy()
         view = self._skeleton_view(state)
         if isinstance(self.base, Hypoplastic):
             bp = self.base.params
-            n_fail, bad, most = compliance_update(
+            n_fail, bad = compliance_update(
                 view.stress, view.void_ratio, D, W, dt, self.base._prm, self.C, self.c_max,
                 bp.integrator == "adaptive", bp.rtol, int(bp.max_substeps), TOL,
                 MAX_ITERATIONS, view.detached, view.substeps)
             if bad >= 0:
-                raise FloatingPointError(
+                raise UpdateError(
                     f"{self.name}: point {bad} left the admissible state (skeleton void ratio "
                     f"{view.void_ratio[bad]:.4g}) in a step of {dt:.3g} s with |D| = "
-                    f"{np.linalg.norm(D[bad]):.3g} 1/s")
-            self.last_iterations = int(most)
-            self.last_unconverged = int(n_fail)
+                    f"{np.linalg.norm(D[bad]):.3g} 1/s", bad)
+            unconverged = int(n_fail)
         else:
-            self.update_generic(view, D, W, dt)
+            unconverged = self.update_generic(view, D, W, dt)
         i = _total_void_ratio(state.void_ratio, e0, D, dt)
         if i >= 0:
-            raise FloatingPointError(
+            raise UpdateError(
                 f"{self.name}: point {i} compressed beyond its pore space (void ratio "
                 f"{state.void_ratio[i]:.4g}) in a step of {dt:.3g} s; the particles are too "
-                "compliant for this stress")
+                "compliant for this stress", i)
         self._check(state)
+        return UpdateResult(unconverged=unconverged)
 
-    def update_generic(self, view: State, D, W, dt: float) -> None:
+    def update_generic(self, view: State, D, W, dt: float) -> int:
         """The split for any base model, in numpy (the compiled kernel's algorithm; ``view``
-        holds the skeleton void ratio as ``void_ratio``)."""
+        holds the skeleton void ratio as ``void_ratio``). Returns the count of points whose
+        iteration missed its tolerance, plus one per base update that reported one."""
         n = view.n
         target = to_mandel(D) * dt
         L, N = rate_tangent(self.base, view)
@@ -187,7 +186,7 @@ class ParticleCompliance(ExtendedModel):
         while active.size:
             it += 1
             xa = x[active]
-            sub, dsig = self._trial(view, active, xa, W, dt)
+            sub, dsig, base_result = self._trial(view, active, xa, W, dt)
             g = xa + dsig @ C.T - target[active]
             done = np.linalg.norm(g, axis=1) <= tol[active]
             last = it >= MAX_ITERATIONS
@@ -197,7 +196,7 @@ class ParticleCompliance(ExtendedModel):
                 done[:] = True
             if done.any():
                 result.put(active[done], sub.take(done))
-                n_unconv += int(getattr(self.base, "last_unconverged", 0) > 0)
+                n_unconv += int(base_result.unconverged > 0)
             if last or done.all():
                 break
             keep = ~done
@@ -209,19 +208,18 @@ class ParticleCompliance(ExtendedModel):
             x[ia] = xk - np.linalg.solve(J, g[keep][..., None])[..., 0]
             active = ia
         view.assign(result)
-        self.last_iterations = it
-        self.last_unconverged = n_unconv
+        return n_unconv
 
     def _trial(self, state: State, idx, x, W, dt):
         """The base update of points ``idx`` from ``state`` with ``D_s = x / dt``; returns the
-        trial state and its Jaumann stress increment (Mandel)."""
+        trial state, its Jaumann stress increment (Mandel) and the base's result."""
         sub = state.take(idx)
         s0 = sub.stress.copy()
         Wi = W[idx]
-        self.base.update(sub, from_mandel(x) / dt, Wi, dt)
+        base_result = self.base.update(sub, from_mandel(x) / dt, Wi, dt)
         mid = 0.5 * (s0 + sub.stress)
         spin = (Wi @ mid - mid @ Wi) * dt
-        return sub, to_mandel(sub.stress - s0 - spin)
+        return sub, to_mandel(sub.stress - s0 - spin), base_result
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -34,7 +34,7 @@ import math
 import numba
 import numpy as np
 
-from ..base import ParameterError, State, check_bounds
+from ..base import ParameterError, State, UpdateError, UpdateResult, Variable, check_bounds
 from ..hypoplastic import Hypoplastic, _wave_speed_kernel
 from .common import ExtendedModel, check_shapes, param
 from .kernels import update_per_point
@@ -104,7 +104,7 @@ class RateDependence(ExtendedModel):
         self._wave_rows = packed_rows(base, np.linspace(bp.phi_c, top, 5))
 
     def own_state_variables(self):
-        return {"inertial_number": ()}
+        return {"inertial_number": Variable(())}
 
     def _own_initial_state(self, state: State):
         return {"inertial_number": np.zeros(state.n)}
@@ -118,11 +118,10 @@ class RateDependence(ExtendedModel):
         I = self._k * gdot / np.sqrt(p)
         return self.base.params.phi_c + self.dphi * I / (self.mechanism_params.I_0 + I), I
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> UpdateResult:
         D, W = check_shapes(state, D, W)
         if self.dphi == 0.0:
-            self._base_update(state, D, W, dt)
-            return
+            return self._base_update(state, D, W, dt)
         bp = self.base.params
         n = state.n
         P = np.empty((n, self.base._prm.shape[0]))
@@ -132,13 +131,13 @@ class RateDependence(ExtendedModel):
         n_fail, bad = update_per_point(state.stress, state.void_ratio, D, W, float(dt), P,
                                        bp.integrator == "adaptive", bp.rtol,
                                        int(bp.max_substeps), state.detached, state.substeps)
-        self.last_unconverged = int(n_fail)
         state.inertial_number[:] = I
         if bad >= 0:
-            raise FloatingPointError(
+            raise UpdateError(
                 f"{self.name}: point {bad} left the admissible state (void ratio "
                 f"{state.void_ratio[bad]:.4g}, stress trace {np.trace(state.stress[bad]):.4g} Pa)"
-                f" in a step of {dt:.3g} s with |D| = {np.linalg.norm(D[bad]):.3g} 1/s")
+                f" in a step of {dt:.3g} s with |D| = {np.linalg.norm(D[bad]):.3g} 1/s", bad)
+        return UpdateResult(unconverged=int(n_fail))
 
     def wave_speed(self, state: State) -> np.ndarray:
         # an upper bound over phi_c .. phi_c + dphi (sampled; the variation is a few per cent)

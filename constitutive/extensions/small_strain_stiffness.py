@@ -66,7 +66,7 @@ import math
 import numba
 import numpy as np
 
-from ..base import ParameterError, State, check_bounds
+from ..base import ParameterError, State, UpdateError, UpdateResult, Variable, check_bounds
 from ..hypoplastic import Hypoplastic
 from .common import ExtendedModel, check_shapes, param
 from .kernels import igs_update
@@ -118,8 +118,8 @@ class SmallStrainStiffness(ExtendedModel):
 
     def own_state_variables(self):
         if self.mechanism_params.law == 1.0:  # called by the wrapper's __init__
-            return {"strain_since_reversal": (3, 3)}
-        return {"intergranular_strain": (3, 3)}
+            return {"strain_since_reversal": Variable((3, 3))}
+        return {"intergranular_strain": Variable((3, 3))}
 
     def _own_initial_state(self, state: State):
         s = state.stress
@@ -138,7 +138,7 @@ class SmallStrainStiffness(ExtendedModel):
         p = self.mechanism_params
         return 1.0 + (p.m_R - 1.0) / (1.0 + np.asarray(size) / p.R) ** 2
 
-    def _update_degradation(self, state: State, D, W, dt: float) -> None:
+    def _update_degradation(self, state: State, D, W, dt: float) -> UpdateResult:
         # compiled before and after the base update (in the element lab an update of one
         # point costs microseconds, and the numpy version had doubled it)
         dt = float(dt)
@@ -149,38 +149,40 @@ class SmallStrainStiffness(ExtendedModel):
         p = self.mechanism_params
         _reversal_start(D, W, delta, dt, float(p.m_R), float(p.R), f, spin_d)
         if self._off:
-            self._base_update(state, D, W, dt)
+            result = self._base_update(state, D, W, dt)
         else:
             s0 = state.stress.copy()
-            self._base_update(state, D, W, dt)
+            result = self._base_update(state, D, W, dt)
             # a detached point keeps the base's floor stress
             _degrade_increment(state.stress, s0, W, f, state.detached, dt)
         _advance_since_reversal(delta, D, spin_d, dt)
+        return result
 
-    def update(self, state: State, D, W, dt: float) -> None:
+    def update(self, state: State, D, W, dt: float) -> UpdateResult:
         D, W = check_shapes(state, D, W)
         if self.law == 1:
-            self._update_degradation(state, D, W, dt)
-            return
+            return self._update_degradation(state, D, W, dt)
         base = self.base
         bp = base.params
         if self._off:
-            self._base_update(state, D, W, dt)
-            n_fail, bad = igs_update(state.stress, state.void_ratio, state.intergranular_strain,
-                                     D, W, float(dt), base._prm, self._igs, bp.rtol,
-                                     int(bp.max_substeps), False, state.detached,
-                                     state.substeps)
+            # m_R = 1: the base's update gives the stress (and the count); the kernel only
+            # advances the intergranular strain
+            result = self._base_update(state, D, W, dt)
+            _, bad = igs_update(state.stress, state.void_ratio, state.intergranular_strain,
+                                D, W, float(dt), base._prm, self._igs, bp.rtol,
+                                int(bp.max_substeps), False, state.detached, state.substeps)
         else:
             n_fail, bad = igs_update(state.stress, state.void_ratio, state.intergranular_strain,
                                      D, W, float(dt), base._prm, self._igs, bp.rtol,
                                      int(bp.max_substeps), True, state.detached,
                                      state.substeps)
-            self.last_unconverged = int(n_fail)
+            result = UpdateResult(unconverged=int(n_fail))
         if bad >= 0:
-            raise FloatingPointError(
+            raise UpdateError(
                 f"{self.name}: point {bad} left the admissible state (void ratio "
                 f"{state.void_ratio[bad]:.4g}, stress trace {np.trace(state.stress[bad]):.4g} Pa)"
-                f" in a step of {dt:.3g} s with |D| = {np.linalg.norm(D[bad]):.3g} 1/s")
+                f" in a step of {dt:.3g} s with |D| = {np.linalg.norm(D[bad]):.3g} 1/s", bad)
+        return result
 
     def wave_speed(self, state: State) -> np.ndarray:
         # the stiffest response is m_R times the base's tangent

@@ -202,8 +202,7 @@ def test_mohr_coulomb_return_satisfies_the_criterion(c, cutoff):
     st = m.initial_state(n, -1000.0 * I3, 1.0)
     D = rng.normal(size=(n, 3, 3)) * rng.uniform(0, 0.2, size=(n, 1, 1))
     D = 0.5 * (D + np.swapaxes(D, 1, 2))
-    m.update(st, D, ZERO.repeat(n, 0), 1.0)
-    code = m.last_return
+    code = m.update(st, D, ZERO.repeat(n, 0), 1.0).return_type
     ev = np.linalg.eigvalsh(st.stress)
     scale = np.abs(ev).max(axis=1) + c + 1e-300
     f = m.yield_function(st.stress) / scale
@@ -234,8 +233,7 @@ def test_mohr_coulomb_plastic_dilatancy_matches_psi(pset):
     st = m.initial_state(1, s0, 1.0)
     D = np.zeros((1, 3, 3))
     D[0] = np.diag([0.05, 0.0, -0.05])
-    m.update(st, D, ZERO, 1.0)
-    assert m.last_return[0] == 1
+    assert m.update(st, D, ZERO, 1.0).return_type[0] == 1
     ds = st.stress[0] - s0
     de_el = (ds - np.trace(ds) / 3 * I3) / (2 * G) + np.trace(ds) / (9 * K) * I3
     dep = np.linalg.eigvalsh(D[0] - de_el)
@@ -251,7 +249,8 @@ def triaxial_compression(m, p_cell, rate=0.02, dt=1.0, steps=60):
     """Drained triaxial compression (axial z) at constant cell pressure, vectorised over points.
 
     The lateral rate (x = y) of each step is solved by a secant iteration on copies of the
-    state until sigma_xx = -p_cell to 1e-12 relative.
+    state until sigma_xx = -p_cell to 1e-12 relative. Returns the state and the result of the
+    last update.
     """
     n = len(p_cell)
     st = m.initial_state(n, -p_cell[:, None, None] * I3, 1.0)
@@ -266,14 +265,14 @@ def triaxial_compression(m, p_cell, rate=0.02, dt=1.0, steps=60):
 
     def lateral_error(lat):
         trial = st.copy()
-        m.update(trial, D_of(lat), W, dt)
-        return trial.stress[:, 0, 0] + p_cell, trial
+        result = m.update(trial, D_of(lat), W, dt)
+        return trial.stress[:, 0, 0] + p_cell, (trial, result)
 
     for _ in range(steps):
         a, b = lat, lat + 1e-4
         ea, _ = lateral_error(a)
         for _ in range(30):
-            eb, trial = lateral_error(b)
+            eb, (trial, result) = lateral_error(b)
             if np.all(np.abs(eb) <= 1e-12 * p_cell):
                 break
             slope = np.where(b != a, (eb - ea) / np.where(b != a, b - a, 1.0), 1.0)
@@ -282,7 +281,7 @@ def triaxial_compression(m, p_cell, rate=0.02, dt=1.0, steps=60):
             raise AssertionError("mixed control did not converge")
         st.assign(trial)
         lat = b
-    return st
+    return st, result
 
 
 def test_mohr_coulomb_triaxial_strength_ratio():
@@ -291,9 +290,9 @@ def test_mohr_coulomb_triaxial_strength_ratio():
     p_cell = np.array([500.0, 1000.0, 4000.0])
     for c in (0.0, 200.0):
         m = mc(c=c)
-        st = triaxial_compression(m, p_cell)
+        st, result = triaxial_compression(m, p_cell)
         s = math.sin(math.radians(m.params.phi))
         ref = p_cell * (1 + s) / (1 - s) + 2 * c * math.cos(math.radians(m.params.phi)) / (1 - s)
         assert np.allclose(-st.stress[:, 2, 2], ref, rtol=1e-8)
         assert np.allclose(-st.stress[:, 0, 0], p_cell, rtol=1e-10)
-        assert (m.last_return == 2).all()  # the triaxial-compression edge
+        assert (result.return_type == 2).all()  # the triaxial-compression edge

@@ -103,8 +103,8 @@ def test_declared_state_variables_are_the_state_fields(base, name):
     st = m.initial_state(4, -1e4 * np.diag([1.0, 0.5, 0.5]), 0.9)
     decl = m.state_variables()
     assert list(decl) == st.names() or set(decl) == set(st.names())
-    for k, shape in decl.items():
-        assert getattr(st, k).shape == (4, *shape), k
+    for k, var in decl.items():
+        assert getattr(st, k).shape == (4, *var.shape), k
     assert set(base.state_variables()) <= set(decl)
     c = m.wave_speed(st)
     assert c.shape == (4,) and np.all(np.isfinite(c)) and np.all(c > 0)

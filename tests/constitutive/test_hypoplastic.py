@@ -36,7 +36,7 @@ def test_invalid_parameters_name_field_value_and_range(field, value):
 
 
 def test_h_i_has_minus_sign_of_the_alpha_term():
-    # parameters.md reading note on Table 2.1: consistency with e_i(p) needs the minus sign
+    # Table 2.1 prints a plus; consistency with e_i(p) needs the minus sign (module docstring)
     p = pine().params
     r = ((p.e_i0 - p.e_d0) / (p.e_c0 - p.e_d0)) ** p.alpha
     assert p.h_i == pytest.approx(1 / p.c1**2 + 1 / 3 - r / (p.c1 * math.sqrt(3)), rel=1e-14)
@@ -228,9 +228,22 @@ def test_impossible_compaction_raises_naming_the_point():
     st = model.initial_state(2, -1e3 * I3, 1.0)
     D = np.zeros((2, 3, 3))
     D[1] = -0.5 * I3  # volumetric strain far beyond closing every pore
-    with pytest.raises(FloatingPointError, match="point 1"):
+    with pytest.raises(FloatingPointError, match="point 1") as err:
         for _ in range(20):
             model.update(st, D, np.zeros((2, 3, 3)), 1.0)
+    assert isinstance(err.value, constitutive.UpdateError) and err.value.point == 1
+
+
+def test_update_reports_the_substepping_that_missed_its_tolerance():
+    D = np.zeros((3, 3, 3))
+    D[:] = np.diag([-0.05, 0.02, 0.02])
+    W = np.zeros((3, 3, 3))
+    for max_substeps, missed in ((2, True), (500, False)):
+        model = pine(max_substeps=max_substeps, rtol=1e-9)
+        st = model.initial_state(3, -1e3 * I3, 1.0)
+        result = model.update(st, D, W, 1.0)
+        assert isinstance(result, constitutive.UpdateResult)
+        assert (result.unconverged > 0) == missed
 
 
 def test_initial_zero_stress_starts_from_the_floor():
@@ -251,8 +264,8 @@ def test_state_variables_declared_match_state():
     st = model.initial_state(4, -1e3 * I3, 1.0)
     decl = model.state_variables()
     assert set(decl) == set(st.names())
-    for name, tail in decl.items():
-        assert getattr(st, name).shape == (4, *tail)
+    for name, var in decl.items():
+        assert getattr(st, name).shape == (4, *var.shape)
 
 
 def test_parameter_sets_of_the_thesis_load():
