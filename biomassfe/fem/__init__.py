@@ -1,8 +1,11 @@
-"""DOLFINx glue and the linear-triangle arithmetic of the solver: kinematics at quadrature
-points, forces, lumped mass, patches, transfer between meshes.
+"""The finite-element layer: the DOLFINx glue and, apart from it, the array kernels.
 
-Importing this package imports no DOLFINx. :mod:`biomassfe.fem.compat` and
-:mod:`biomassfe.fem.distributed` (which goes through it) import DOLFINx; the other modules are
-plain numpy and numba. Differences between DOLFINx releases are handled in
-:mod:`biomassfe.fem.compat` and nowhere else.
+* :mod:`biomassfe.fem.compat`: every DOLFINx call, across the supported releases (the only
+  module that imports DOLFINx);
+* :mod:`biomassfe.fem.distributed`: a :class:`meshes.TriMesh` distributed over the MPI ranks
+  by DOLFINx, as the arrays the solver works on;
+* :mod:`biomassfe.fem.kernels`: the linear-triangle arithmetic (kinematics, forces, lumped
+  mass, anti-locking patches, transfer between meshes) in plain numpy and numba.
+
+Importing this package, or its kernels, imports no DOLFINx.
 """

@@ -12,7 +12,7 @@ Scheme (central differences with a variable step, lumped mass)::
 What runs where. Every step is numpy and numba on arrays extracted once from DOLFINx by
 :class:`biomassfe.fem.distributed.DistributedMesh` (node coordinates, cell->node map, the
 index map of shared nodes). Shape-function gradients are recomputed from the current nodal
-coordinates in compiled loops (:mod:`biomassfe.fem.kinematics`, :mod:`biomassfe.fem.forces`);
+coordinates in compiled loops (:mod:`biomassfe.fem.kernels.kinematics`, :mod:`biomassfe.fem.kernels.forces`);
 nodal sums over ranks go through a DOLFINx vector scatter (``sum_shared``). DOLFINx is used for
 the mesh, its distribution, output and verification, never inside the step.
 
@@ -24,7 +24,7 @@ plugin sees it, and the internal force uses the same mean of the cells' mean str
 transpose of that map, so the discrete power balances).
 
 * ``"patch"`` (default): patches are pairs of triangles (a few triples), found once on the
-  global mesh (:mod:`biomassfe.fem.patches`): the mean-dilatation quadrilateral of Nagtegaal,
+  global mesh (:mod:`biomassfe.fem.kernels.patches`): the mean-dilatation quadrilateral of Nagtegaal,
   Parks & Rice (1974), about one constraint per node. The patch mean is a projection, so the
   pressure the model holds (which sets a frictional material's strength) equals the pressure
   in the forces.
@@ -38,7 +38,7 @@ transpose of that map, so the discrete power balances).
 Bulk viscosity enters the averaged pressure.
 
 Mass. Cell masses are fixed (Lagrangian) from ``rho_p / (1 + e0)`` times the initial volume,
-and re-set only on remeshing; the nodal lumped masses follow (:mod:`biomassfe.fem.mass`). The
+and re-set only on remeshing; the nodal lumped masses follow (:mod:`biomassfe.fem.kernels.mass`). The
 model's own void ratio (which, with the averaged dilatation, follows the patch rather than the
 cell) is its state variable; the density written out is the cell mass over its volume.
 """
@@ -55,10 +55,10 @@ from typing import Any
 
 import numpy as np
 
-from biomassfe.fem import forces as _forces
-from biomassfe.fem import kinematics as _kin
-from biomassfe.fem.mass import lumped_mass
-from biomassfe.fem.patches import PatchSums, pair_cells
+from biomassfe.fem.kernels import forces as _forces
+from biomassfe.fem.kernels import kinematics as _kin
+from biomassfe.fem.kernels.mass import lumped_mass
+from biomassfe.fem.kernels.patches import PatchSums, pair_cells
 from meshes import TriMesh
 
 from .damping import KineticEnergyStop, bulk_viscosity

@@ -10,7 +10,7 @@ domain is meshed again and the run goes on on the new mesh:
    edge nobody tagged -- e.g. exposed by removed cells -- becomes ``free_surface``), and mesh
    its boundary again with :func:`meshes.remesh` (every boundary vertex is kept, so the domain is
    the same up to ``simplify_tol``);
-3. transfer (:mod:`biomassfe.fem.transfer`): each new cell takes the volume-weighted mean of
+3. transfer (:mod:`biomassfe.fem.kernels.transfer`): each new cell takes the volume-weighted mean of
    the old cells it overlaps (exact intersection volumes) -- stresses, internal variables,
    the solid fraction ``1/(1+e)`` and the density of the fixed cell masses, so the raw mass
    is kept to round-off where the new mesh fills the old domain; node velocities are
@@ -406,7 +406,7 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
     cell thinner than this, boundary features thinner than it are cut off
     (:func:`clean_loop`); ``simplify_tol`` in m and ``smoothing`` (gmsh smoothing passes), see
     :func:`meshes.mesh_polygon`. ``local_mass``: keep the mass cell by cell
-    (``conservative="local"`` of :func:`~biomassfe.fem.transfer.transfer_cell_state`: each old
+    (``conservative="local"`` of :func:`~biomassfe.fem.kernels.transfer.transfer_cell_state`: each old
     cell's mass goes to the new cells overlapping it) instead of by one global factor.
     """
     from biomassfe.fem.distributed import DistributedMesh
@@ -440,7 +440,7 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
         except meshes.GeometryError as exc:
             new = exc  # every rank raises it after the broadcast
     if comm.rank == 0 and not isinstance(new, meshes.GeometryError):
-        from biomassfe.fem.transfer import PointLocator, transfer_cell_state, transfer_nodal
+        from biomassfe.fem.kernels.transfer import PointLocator, transfer_cell_state, transfer_nodal
         from constitutive import State
 
         locator = PointLocator(old.points, old.cells)
@@ -472,7 +472,7 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
 
 def min_angle(solver) -> float:
     """Smallest interior angle of the active cells over all ranks, degrees."""
-    from biomassfe.fem.kinematics import smallest_angle
+    from biomassfe.fem.kernels.kinematics import smallest_angle
 
     local = float(smallest_angle(solver.x, solver.cells)) if solver.n_cells else 180.0
     return float(solver.dmesh.allreduce(local, "min"))

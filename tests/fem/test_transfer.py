@@ -1,4 +1,4 @@
-"""Remeshing transfer (biomassfe.fem.transfer): point location, nodal fields, state averaging.
+"""Remeshing transfer (biomassfe.fem.kernels.transfer): point location, nodal fields, state.
 
 Every check has an answer known in closed form (a brute-force search, a field in the discrete
 space, a conserved total, the volume of a solid of revolution); each states its tolerance. The
@@ -17,19 +17,13 @@ import pytest
 
 import constitutive
 import meshes
-from biomassfe.fem.transfer import (
-    CENTROID,
-    PointLocator,
-    Quadrature,
-    locate,
-    sample_rule,
-    transfer_cell_state,
-    transfer_nodal,
-)
-from constitutive.base import State
+from biomassfe.fem.kernels.transfer import PointLocator, transfer_cell_state, transfer_nodal
+from constitutive.base import MAJORITY, RESET, SOLID_FRACTION, State, Variable
 
 RHO_P = 1500.0  # kg/m^3, a particle density of wood (any value: it scales the masses only)
-DECLARED = {"stress": (3, 3), "void_ratio": (), "plastic": (), "visits": (), "alpha": (2,)}
+DECLARED = {"stress": Variable((3, 3)), "void_ratio": Variable((), SOLID_FRACTION),
+            "plastic": Variable((), MAJORITY), "visits": Variable((), RESET),
+            "alpha": Variable((2,))}
 
 
 def _deformed(mesh: meshes.TriMesh, gamma: float = 0.0, jitter: float = 0.0, seed: int = 0):
@@ -97,8 +91,8 @@ def test_locate_matches_brute_force(sheared_column):
     edges = old.edges()[rng.choice(len(old.edges()), 400, replace=False)]
     nodes_mid = np.concatenate([old.points, old.points[edges].mean(axis=1)])
     query = np.concatenate([random, nodes_mid])
-    cell, bary = locate(old.points, old.cells, query)
-    dist = PointLocator(old.points, old.cells)(query).distance
+    where = PointLocator(old.points, old.cells)(query)
+    cell, bary, dist = where.cell, where.barycentric, where.distance
 
     a, b, c = p[None, :, 0], p[None, :, 1], p[None, :, 2]
     q = query[:, None, :]
@@ -156,7 +150,8 @@ def test_linear_nodal_field_is_exact():
 
 # --------------------------------------------------------------------------- cell state
 def test_constant_state_is_exact(sheared_column):
-    """A uniform state (stress, void ratio, flags, counters) arrives unchanged; raw mass exact."""
+    """A uniform state (stress, void ratio, flags) arrives unchanged, counters reset; raw mass
+    exact."""
     old, new = sheared_column
     sig = np.array([[-5e3, 1e3, 0.0], [1e3, -8e3, 0.0], [0.0, 0.0, -4e3]])
     n = old.n_cells
@@ -165,16 +160,13 @@ def test_constant_state_is_exact(sheared_column):
     out = res.state
     assert np.abs(out.stress - sig).max() <= 1e-12 * 8e3
     assert np.abs(out.void_ratio - 0.9).max() <= 1e-12
-    assert out.plastic.all() and np.all(out.visits == 7) and out.visits.dtype == np.int64
+    assert out.plastic.all() and np.all(out.visits == 0) and out.visits.dtype == np.int64
     assert np.allclose(out.alpha, 1.0, rtol=1e-14)
     # Same polygon, uniform density: the mass (rho_p / 1.9 * area) is kept without correction.
     m = RHO_P / 1.9 * old.area()
     assert res.report.mass_before == pytest.approx(m, rel=1e-12)
     assert abs(res.report.raw_drift) <= 1e-12 and res.report.max_projection <= 1e-12
     assert res.report.uncovered <= 1e-12
-    sampled = transfer_cell_state(old, new, st, DECLARED, particle_density=RHO_P, method="sample")
-    assert np.abs(sampled.state.stress - sig).max() <= 1e-12 * 8e3
-    assert abs(sampled.report.raw_drift) <= 1e-12 and sampled.report.max_projection <= 1e-12
 
 
 def test_linear_stress_error_falls_with_refinement():
@@ -199,19 +191,18 @@ def test_linear_stress_error_falls_with_refinement():
     assert fitted > 0.8 and rates.min() > 0.8
 
 
-@pytest.mark.parametrize("method, raw_tol", [("overlap", 1e-12), ("sample", 5e-3)])
-def test_mass_of_piecewise_constant_density_on_hopper(method, raw_tol):
-    """Cell-wise random void ratio on a jittered hopper: raw drift < 0.5 % (sampling) or
-    round-off (exact overlaps); with the global correction the mass is kept to 1e-12."""
+def test_mass_of_piecewise_constant_density_on_hopper():
+    """Cell-wise random void ratio on a jittered hopper: raw drift at round-off (exact
+    overlaps); with the global correction the mass is kept to 1e-12."""
+    raw_tol = 1e-12
     old = _deformed(meshes.hopper(30.0, 0.1, h=0.02), gamma=0.05, jitter=0.25, seed=5)
     new = meshes.remesh(old)
     rng = np.random.default_rng(6)
     e = rng.uniform(0.6, 1.6, old.n_cells)
     st = _state(old.n_cells, np.zeros((3, 3)), e)
-    res = transfer_cell_state(old, new, st, DECLARED, particle_density=RHO_P, method=method)
+    res = transfer_cell_state(old, new, st, DECLARED, particle_density=RHO_P)
     rep = res.report
     print(rep)
-    assert rep.method == method
     assert rep.mass_before == pytest.approx(RHO_P * np.sum(old.cell_areas() / (1 + e)), rel=1e-13)
     assert abs(rep.raw_drift) < raw_tol
     assert abs(rep.mass_after / rep.mass_before - 1.0) <= 1e-12
@@ -219,7 +210,7 @@ def test_mass_of_piecewise_constant_density_on_hopper(method, raw_tol):
     m_new = RHO_P * np.sum(new.cell_areas() / (1.0 + res.state.void_ratio))
     assert m_new == pytest.approx(rep.mass_before, rel=1e-12)
     raw = transfer_cell_state(
-        old, new, st, DECLARED, particle_density=RHO_P, method=method, conservative="none"
+        old, new, st, DECLARED, particle_density=RHO_P, conservative="none"
     )
     assert raw.report.correction == 1.0
     assert raw.report.mass_after == pytest.approx(rep.mass_after_raw, rel=1e-13)
@@ -227,8 +218,7 @@ def test_mass_of_piecewise_constant_density_on_hopper(method, raw_tol):
     e_raw = raw.state.void_ratio
     assert e.min() - 1e-9 <= e_raw.min() <= e_raw.max() <= e.max() + 1e-9
     # ... and the global correction scales every solid fraction 1 / (1 + e) by one factor, so
-    # the range moves with it: a cell that sampled the smallest old void ratio may end just
-    # below it (by 0.05 % of 1 + e for a 0.05 % correction), never by more.
+    # the range moves with it (by round-off here, where the domains coincide).
     c = rep.void_ratio_correction
     lo, hi = (1.0 + e.min()) / c - 1.0, (1.0 + e.max()) / c - 1.0
     assert lo - 1e-9 <= res.state.void_ratio.min() <= res.state.void_ratio.max() <= hi + 1e-9
@@ -236,7 +226,7 @@ def test_mass_of_piecewise_constant_density_on_hopper(method, raw_tol):
 
 
 def test_twenty_remesh_cycles_of_a_sheared_column():
-    """20 shear + remesh + transfer cycles: mass to 1e-12 (corrected), raw drift < 0.1 %/cycle.
+    """20 shear + remesh + transfer cycles: mass to 1e-12, raw drift at round-off per cycle.
 
     The stress of a smooth initial state is advected with the material (here a pure shear of
     the nodes, no constitutive update), so after the cycles it must still match the initial field
@@ -244,7 +234,7 @@ def test_twenty_remesh_cycles_of_a_sheared_column():
     """
     mesh = meshes.column(1.0, 2.0, 0.06)
     rng = np.random.default_rng(7)
-    e0 = rng.uniform(0.7, 1.3, mesh.n_cells)  # cell-wise constant: the hard case for sampling
+    e0 = rng.uniform(0.7, 1.3, mesh.n_cells)  # cell-wise constant
 
     def smooth(x):
         s = np.zeros((len(x), 3, 3))
@@ -256,25 +246,13 @@ def test_twenty_remesh_cycles_of_a_sheared_column():
     st = _state(mesh.n_cells, smooth(_centroids(mesh)), e0)
     cell_mass = RHO_P / (1.0 + e0) * mesh.cell_areas()
     m0 = cell_mass.sum()
-    gamma, drifts, sampled = 0.04, [], []
+    gamma, drifts = 0.04, []
     for k in range(20):
         old = _deformed(mesh, gamma=gamma, jitter=0.1, seed=100 + k)
         mesh = meshes.remesh(old)
         res = transfer_cell_state(
             old, mesh, st, DECLARED, particle_density=RHO_P, cell_mass=cell_mass
         )
-        # The sampling method on the same pair (not chained): its raw drift, cell masses.
-        alt = transfer_cell_state(
-            old,
-            mesh,
-            st,
-            DECLARED,
-            particle_density=RHO_P,
-            cell_mass=cell_mass,
-            method="sample",
-            samples=sample_rule(2),
-        )
-        sampled.append(alt.report.raw_drift)
         # The void-ratio mass rho_p V / (1 + e) is kept from old to new mesh as well (the
         # jitter changes it between cycles: it moves nodes, not material, at fixed e).
         m_e_old = RHO_P * np.sum(old.cell_areas() / (1.0 + st.void_ratio))
@@ -285,7 +263,6 @@ def test_twenty_remesh_cycles_of_a_sheared_column():
         assert res.report.mass_before == pytest.approx(m0, rel=1e-12)
     assert cell_mass.sum() == pytest.approx(m0, rel=1e-12)
     assert max(map(abs, drifts)) < 1e-12  # exact overlaps: round-off
-    assert max(map(abs, sampled)) < 1e-3  # 48 samples per cell: < 0.1 % per cycle
     # Material coordinates of the new centroids: undo the accumulated shear (jitter moves only
     # mesh nodes, not material, as a remesh would not; its effect is part of the error below).
     x = _centroids(mesh).copy()
@@ -295,14 +272,13 @@ def test_twenty_remesh_cycles_of_a_sheared_column():
     err = math.sqrt(np.sum(a * np.sum((st.stress - exact) ** 2, axis=(1, 2))) / a.sum())
     scale = math.sqrt(np.sum(a * np.sum(exact**2, axis=(1, 2))) / a.sum())
     print(
-        f"20 cycles: raw drift per cycle max {max(map(abs, drifts)):.1e} (overlap), "
-        f"{max(map(abs, sampled)):.1e} (48 samples); stress L2 error {err / scale:.2%}"
+        f"20 cycles: raw drift per cycle max {max(map(abs, drifts)):.1e}; stress L2 error "
+        f"{err / scale:.2%}"
     )
     assert err / scale < 0.05
 
 
-@pytest.mark.parametrize("method", ["overlap", "sample"])
-def test_axisymmetric_mass_matches_solid_of_revolution(method):
+def test_axisymmetric_mass_matches_solid_of_revolution():
     """Frustum r <= R(z): V = pi H (R1^2 + R1 R2 + R2^2) / 3 (uniform), and a radial density.
 
     Solid fraction phi = a + b r: M = 2 pi rho_p int_0^H (a R^2 / 2 + b R^3 / 3) dz, with
@@ -316,7 +292,7 @@ def test_axisymmetric_mass_matches_solid_of_revolution(method):
     assert new.axisymmetric
     vol = math.pi * height * (r1**2 + r1 * r2 + r2**2) / 3.0
     res = transfer_cell_state(
-        old, new, _state(old.n_cells, 0.0, 1.5), DECLARED, particle_density=RHO_P, method=method
+        old, new, _state(old.n_cells, 0.0, 1.5), DECLARED, particle_density=RHO_P
     )
     assert res.report.mass_before == pytest.approx(RHO_P / 2.5 * vol, rel=1e-12)
     assert res.report.mass_after_raw == pytest.approx(RHO_P / 2.5 * vol, rel=1e-12)
@@ -330,7 +306,7 @@ def test_axisymmetric_mass_matches_solid_of_revolution(method):
     phi = a + b * _centroids(old)[:, 0]
     st = _state(old.n_cells, 0.0, 1.0 / phi - 1.0)
     res = transfer_cell_state(
-        old, new, st, DECLARED, particle_density=RHO_P, conservative="none", method=method
+        old, new, st, DECLARED, particle_density=RHO_P, conservative="none"
     )
     rep = res.report
     # Averaging the same data by area alone (as if plane) biases the density towards the axis;
@@ -340,18 +316,17 @@ def test_axisymmetric_mass_matches_solid_of_revolution(method):
         dataclasses.replace(new, axisymmetric=False),
         st,
         DECLARED,
-        method=method,
     )
     phi_flat = 1.0 / (1.0 + flat.state.void_ratio)
     m_flat = RHO_P * 2 * math.pi * np.sum(new.cell_areas() * _centroids(new)[:, 0] * phi_flat)
     print(
-        f"axisymmetric ({method}): exact {exact:.6f} kg, before {rep.mass_before:.6f}, raw "
+        f"axisymmetric: exact {exact:.6f} kg, before {rep.mass_before:.6f}, raw "
         f"after {rep.mass_after_raw:.6f} (drift {rep.raw_drift:+.1e}; area-weighted "
         f"{m_flat / rep.mass_before - 1.0:+.1e})"
     )
     assert rep.mass_before == pytest.approx(exact, rel=1e-3)
     assert rep.mass_after_raw == pytest.approx(exact, rel=1e-3)
-    assert abs(rep.raw_drift) < (1e-12 if method == "overlap" else 2e-4)
+    assert abs(rep.raw_drift) < 1e-12
     assert abs(m_flat / rep.mass_before - 1.0) > 2.0 * abs(rep.raw_drift)
 
 
@@ -394,7 +369,7 @@ def test_local_conservation_keeps_each_cells_mass_where_the_domain_changed(top_n
     column by the same factor; ``"local"`` keeps the mass exactly and the change where it
     happened: the band past the old top holds (next to) nothing, the material cut off goes
     into the cells beside the cut, no more than LOCAL_CAP denser (the rest spills over)."""
-    from biomassfe.fem.transfer import LOCAL_CAP, UNCOVERED_SHARE
+    from biomassfe.fem.kernels.transfer import LOCAL_CAP, UNCOVERED_SHARE
 
     old = meshes.column(1.0, 2.0, 0.05)
     new = meshes.column(1.0, top_new, 0.05)
@@ -437,27 +412,6 @@ def test_local_conservation_keeps_each_cells_mass_where_the_domain_changed(top_n
 
 
 # --------------------------------------------------------------------------- options, errors
-def test_several_points_per_cell_and_sample_rules(sheared_column):
-    """A 3-point state layout: constants exact, mass corrected; finer samples drift less."""
-    old, new = sheared_column
-    three = Quadrature(sample_rule(0).barycentric, sample_rule(0).weights)
-    n = 3 * old.n_cells
-    rng = np.random.default_rng(9)
-    st = _state(n, np.diag([-1e3, -2e3, -3e3]), rng.uniform(0.8, 1.2, n))
-    res = transfer_cell_state(old, new, st, DECLARED, quadrature=three)
-    assert res.state.stress.shape == (3 * new.n_cells, 3, 3)
-    assert np.allclose(res.state.stress, np.diag([-1e3, -2e3, -3e3]), rtol=0, atol=1e-9)
-    assert abs(res.report.mass_after / res.report.mass_before - 1.0) < 1e-12
-    assert abs(res.report.raw_drift) < 5e-3
-    one = transfer_cell_state(old, new, st, DECLARED, quadrature=three, new_quadrature=CENTROID)
-    assert one.state.n == new.n_cells
-    rules = [sample_rule(k) for k in range(3)]
-    assert [len(r.weights) for r in rules] == [3, 12, 48]
-    for r in rules:  # exact for quadratics: the mean of x^2 over the reference triangle is 1/6
-        l1 = r.barycentric[:, 1]
-        assert np.dot(r.weights, l1**2) == pytest.approx(1.0 / 6.0, rel=1e-13)
-
-
 @pytest.mark.parametrize("name", constitutive.available())
 def test_every_plugin_state_transfers(name, sheared_column):
     """Each registered model's declared state arrives with its names, shapes and dtypes; a
@@ -476,8 +430,8 @@ def test_every_plugin_state_transfers(name, sheared_column):
         particle_density=model.params.particle_density,
     )
     out = res.state
-    for field, shape in model.state_variables().items():
-        assert out.fields[field].shape == (new.n_cells, *shape)
+    for field, var in model.state_variables().items():
+        assert out.fields[field].shape == (new.n_cells, *var.shape)
         assert out.fields[field].dtype == st.fields[field].dtype
         first = st.fields[field][0]
         assert np.allclose(out.fields[field], first, rtol=1e-12, atol=1e-12 * np.abs(sig).max())
@@ -506,7 +460,7 @@ def test_bad_inputs_are_refused(sheared_column):
 
 
 def test_cost_of_one_transfer_on_twenty_thousand_cells():
-    """Report the wall time of one transfer (~2e4 cells, 12 samples each); well below 1 s."""
+    """Report the wall time of one transfer (~2e4 cells); well below 1 s."""
     old = _deformed(meshes.column(1.0, 2.0, 0.0145), gamma=0.1, jitter=0.2, seed=10)
     new = meshes.remesh(old)
     st = _state(old.n_cells, _linear_stress(_centroids(old)), 1.0)
@@ -534,7 +488,7 @@ def test_local_cap_keeps_the_mass_and_never_reaches_a_void_ratio_of_zero():
     e <= 0 (a reduced ramp run had every cell at e = -0.25, the cap then being 10 % above the
     densest cell at every remesh), and with every cell at the limit the mass stays (it had been
     dropped)."""
-    from biomassfe.fem.transfer import LOCAL_CAP, _LocalRemap
+    from biomassfe.fem.kernels.transfer import LOCAL_CAP, _LocalRemap
 
     for e in (0.78, 0.3, 0.05, 1e-3):
         phi = 1.0 / (1.0 + e)

@@ -1,4 +1,4 @@
-"""Transfer of nodal fields and quadrature-point state from an old mesh to a remeshed one.
+"""Transfer of nodal fields and cell state from an old mesh to a remeshed one.
 
 After :func:`meshes.remesh` has rebuilt the current material domain, the solver moves its fields
 onto the new mesh with two calls (plain numpy and numba, no DOLFINx)::
@@ -16,31 +16,28 @@ Nodal fields (velocity) are interpolated linearly (barycentric coordinates from
 :class:`PointLocator`, a uniform bucket grid searched in compiled loops): exact for fields
 linear in space. A new node outside the old domain takes the value at its projection.
 
-Quadrature-point state is averaged with volume weights ``w_ij`` of old point ``i`` in new
-point ``j``: ``f_j = sum_i w_ij f_i / sum_i w_ij``. For the explicit solver's one point per
-linear triangle (``method="overlap"``, the default there) ``w_ij`` is the exact volume of the
-intersection of the two cells, clipped on the fly per pair (``depth dA`` plane strain,
-``2 pi r dA`` axisymmetric; no supermesh is stored). For other layouts (``method="sample"``)
-each new cell is sampled by a fine rule (:func:`sample_rule`), the samples are located in the
-old mesh and weighted by rule weight times volume element. Float fields (stress, internal
-variables) are averaged component-wise, so a constant state is kept exactly and a smooth one
-with an error of the order of the cell size; boolean flags by weighted majority; integer fields
-(counters) take the maximum over the contributing old points.
+Cell state (one material point per linear triangle) is carried as each array declares
+(:class:`constitutive.base.Variable`). ``"mean"`` arrays (stresses, internal variables) take
+the volume-weighted mean ``f_j = sum_i w_ij f_i / sum_i w_ij`` over the old cells ``i`` that new
+cell ``j`` overlaps, where ``w_ij`` is the exact volume of the intersection of the two cells,
+clipped on the fly per pair (``depth dA`` plane strain, ``2 pi r dA`` axisymmetric; no
+supermesh is stored): a constant state is kept exactly, a smooth one with an error of the
+order of the cell size. ``"majority"`` flags take the weighted majority; ``"reset"`` arrays
+(diagnostic counters of the last update) start from zero.
 
-Mass. The void ratio is not averaged as such: what carries mass is the solid fraction
-``1 / (1 + e)`` (the bulk density over ``rho_p``), whose volume-weighted average keeps the mass:
-exactly (to round-off) with overlaps where the new mesh fills the old polygon, in the mean with
-samples (a raw error of 1e-5 to 1e-3 for cell-wise random data, zero for uniform data); ``e``
-is recovered from it. With ``conservative="global"`` (default) the new solid fractions are then
-scaled by ``M_before / M_after_raw`` so that the total mass is kept to round-off whatever the
-domains (a new mesh reaching past the old boundary spreads the old mass over it); the factor
-is reported in :class:`TransferReport` and logged. With ``conservative="local"`` (overlaps only)
-each old cell hands its mass to the new cells overlapping it instead, in proportion to the
-overlap: the total is kept exactly and a change of the domain stays where it happened (a new
-cell's part beyond the old boundary holds nothing; what a new boundary cut off goes into the
-cells beside the cut, :class:`_LocalRemap`). The solver's fixed cell masses (see
-:mod:`biomassfe.fem.mass`), if passed, are transferred the same way as the density ``m_e / V_e``
-and corrected to the same total.
+Mass. The ``"solid_fraction"`` array, the void ratio, is not averaged as such: what carries
+mass is the solid fraction ``1 / (1 + e)`` (the bulk density over ``rho_p``), whose
+volume-weighted average keeps the mass to round-off where the new mesh fills the old polygon;
+``e`` is recovered from it. With ``conservative="global"`` (default) the new solid fractions are
+then scaled by ``M_before / M_after_raw`` so that the total mass is kept to round-off whatever
+the domains (a new mesh reaching past the old boundary spreads the old mass over it); the factor
+is reported in :class:`TransferReport` and logged. With ``conservative="local"`` each old cell
+hands its mass to the new cells overlapping it instead, in proportion to the overlap: the total
+is kept exactly and a change of the domain stays where it happened (a new cell's part beyond
+the old boundary holds nothing; what a new boundary cut off goes into the cells beside the cut,
+:class:`_LocalRemap`). The solver's fixed cell masses (see :mod:`biomassfe.fem.kernels.mass`),
+if passed, are transferred the same way as the density ``m_e / V_e`` and corrected to the same
+total.
 """
 
 from __future__ import annotations
@@ -54,20 +51,16 @@ from typing import TYPE_CHECKING, Literal, NamedTuple
 import numba
 import numpy as np
 
-from constitutive.base import State
+from constitutive.base import MAJORITY, MEAN, RESET, SOLID_FRACTION, State, Variable
 
 if TYPE_CHECKING:  # pragma: no cover
     from meshes import TriMesh
 
 __all__ = [
-    "CENTROID",
     "CellTransfer",
     "Location",
     "PointLocator",
-    "Quadrature",
     "TransferReport",
-    "locate",
-    "sample_rule",
     "transfer_cell_state",
     "transfer_nodal",
 ]
@@ -75,82 +68,12 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 TWO_PI = 2.0 * math.pi
-VOID_RATIO = "void_ratio"
 #: Barycentric tolerance below which a point counts as inside a cell (on its edge).
 INSIDE_TOL = 1e-12
 
 
-# --------------------------------------------------------------------------- quadrature rules
-class Quadrature(NamedTuple):
-    """A rule on the triangle in barycentric coordinates.
-
-    Attributes
-    ----------
-    barycentric : (q, 3) float ndarray
-        Point coordinates, rows summing to 1.
-    weights : (q,) float ndarray
-        Fractions of the cell area, summing to 1.
-    """
-
-    barycentric: np.ndarray
-    weights: np.ndarray
-
-
-#: The one-point rule of the explicit solver's linear triangles (state at the centroid).
-CENTROID = Quadrature(np.full((1, 3), 1.0 / 3.0), np.ones(1))
-
-
-def sample_rule(subdivisions: int = 1) -> Quadrature:
-    """Sampling rule: the degree-2 three-point rule on each of ``4**subdivisions`` sub-triangles.
-
-    Parameters
-    ----------
-    subdivisions : int
-        Levels of uniform refinement (edge halving) of the reference triangle, >= 0. Level 0 is
-        the plain 3-point rule; level 1 (12 points) is the default of the transfer.
-
-    Returns
-    -------
-    Quadrature
-        ``3 * 4**subdivisions`` interior points with equal weights; exact for quadratics on the
-        cell, and a piecewise-quadratic rule on the sub-triangles for data that jump.
-    """
-    if int(subdivisions) != subdivisions or subdivisions < 0:
-        raise ValueError(f"subdivisions = {subdivisions!r}; allowed: an integer >= 0")
-    n = 2 ** int(subdivisions)
-    # Sub-triangles of the (l1, l2) grid with spacing 1/n: "up" (i, j), (i+1, j), (i, j+1) and
-    # "down" (i+1, j), (i+1, j+1), (i, j+1).
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    up = i + j <= n - 1
-    down = i + j <= n - 2
-    iu, ju, idn, jdn = i[up], j[up], i[down], j[down]
-    tri = (
-        np.concatenate(
-            [
-                np.stack(
-                    [
-                        np.stack([iu, ju], -1),
-                        np.stack([iu + 1, ju], -1),
-                        np.stack([iu, ju + 1], -1),
-                    ],
-                    axis=1,
-                ),
-                np.stack(
-                    [
-                        np.stack([idn + 1, jdn], -1),
-                        np.stack([idn + 1, jdn + 1], -1),
-                        np.stack([idn, jdn + 1], -1),
-                    ],
-                    axis=1,
-                ),
-            ]
-        )
-        / n
-    )  # (4**L, 3 vertices, (l1, l2))
-    local = np.array([[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
-    l12 = np.einsum("pv,tvk->tpk", local, tri).reshape(-1, 2)
-    bary = np.column_stack([1.0 - l12.sum(axis=1), l12])
-    return Quadrature(bary, np.full(len(bary), 1.0 / len(bary)))
+#: barycentric coordinates of the centroid, the state's one point in a linear triangle
+_CENTROID = np.full((1, 3), 1.0 / 3.0)
 
 
 # --------------------------------------------------------------------------- point location
@@ -436,31 +359,6 @@ class PointLocator:
         return Location(cell, bary, dist)
 
 
-def locate(
-    old_points: np.ndarray, old_cells: np.ndarray, query_points: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Containing cell and barycentric coordinates of points in a triangle mesh.
-
-    Parameters
-    ----------
-    old_points : (n, 2) float array_like
-        Node coordinates of the mesh [m].
-    old_cells : (m, 3) int array_like
-        Its triangles.
-    query_points : (q, 2) float array_like
-        Points to locate [m]. Points on an edge or a node get one of the cells sharing it;
-        points outside the mesh get the nearest cell and the barycentric coordinates of their
-        projection onto it (use :class:`PointLocator` for the projection distances).
-
-    Returns
-    -------
-    cell_index : (q,) int ndarray
-    barycentric : (q, 3) float ndarray
-    """
-    loc = PointLocator(old_points, old_cells)(query_points)
-    return loc.cell, loc.barycentric
-
-
 # --------------------------------------------------------------------------- nodal fields
 def _check_meshes(old_mesh: TriMesh, new_mesh: TriMesh) -> None:
     """Refuse inverted or collapsed cells: the old mesh would overlap itself (a computation
@@ -673,8 +571,6 @@ class TransferReport:
 
     Attributes
     ----------
-    method : str
-        ``"overlap"`` (exact cell intersections) or ``"sample"`` (sample points).
     mass_before : float
         Mass on the old mesh [kg]: the sum of the cell masses if they were passed, else
         ``rho_p sum V / (1 + e)`` (per ``depth`` of slice; per revolution if axisymmetric).
@@ -692,15 +588,14 @@ class TransferReport:
         Fraction of the new volume that lies outside the old domain (its state is that of the
         nearest old material); round-off when the new mesh fills the old boundary polygon.
     n_outside : int
-        New nodes (``"overlap"``) or sample points (``"sample"``) outside the old domain.
+        New nodes outside the old domain.
     max_projection : float
         Largest distance [m] from such a point to the old domain: how far any state had to be
         carried (round-off for a rebuilt boundary, more if the domains differ).
     n_pairs : int
-        Overlapping (new, old) pairs or located samples the averages were taken over.
+        Overlapping (new, old) pairs the averages were taken over.
     """
 
-    method: str
     mass_before: float
     mass_after_raw: float
     mass_after: float
@@ -718,7 +613,7 @@ class TransferReport:
 
     def __str__(self) -> str:
         return (
-            f"state transfer ({self.method}): mass {self.mass_before:.9g} kg -> "
+            f"state transfer: mass {self.mass_before:.9g} kg -> "
             f"{self.mass_after:.9g} kg (raw {self.mass_after_raw:.9g} kg, drift "
             f"{self.raw_drift:+.2e}, correction x{self.correction:.12f}); uncovered "
             f"{self.uncovered:.1e}, {self.n_outside} points outside the old domain by <= "
@@ -732,7 +627,7 @@ class CellTransfer(NamedTuple):
     Attributes
     ----------
     state : State
-        The declared state at the quadrature points of the new mesh.
+        The declared state of the new cells.
     cell_mass : (m_new,) float ndarray or None
         New cell masses [kg] if old ones were passed.
     report : TransferReport
@@ -743,36 +638,14 @@ class CellTransfer(NamedTuple):
     report: TransferReport
 
 
-def _volume_element(points: np.ndarray, axisymmetric: bool, depth: float) -> np.ndarray:
-    """Volume per unit area at ``points`` [m]: ``2 pi r`` or the slice ``depth``."""
-    if axisymmetric:
-        return TWO_PI * points[..., 0]
-    return np.full(points.shape[:-1], float(depth))
-
-
-def _qp_volumes(mesh: TriMesh, rule: Quadrature, depth: float) -> np.ndarray:
-    """Volume [m^3] of each quadrature point, ``(cells, q)``: ``w_q A (2 pi r_q | depth)``."""
-    xq = np.matmul(rule.barycentric, mesh.points[mesh.cells])  # (cells, q, 2)
-    return (
-        rule.weights[None, :]
-        * mesh.cell_areas()[:, None]
-        * _volume_element(xq, mesh.axisymmetric, depth)
-    )
-
-
-def _check_rule(rule: Quadrature, name: str) -> Quadrature:
-    bary = np.asarray(rule.barycentric, dtype=float).reshape(-1, 3)
-    w = np.asarray(rule.weights, dtype=float).reshape(-1)
-    if (
-        len(w) != len(bary)
-        or not np.allclose(bary.sum(axis=1), 1.0, atol=1e-12)
-        or not (np.all(bary >= -1e-12) and np.all(w > 0) and abs(w.sum() - 1.0) < 1e-12)
-    ):
-        raise ValueError(
-            f"{name}: barycentric rows inside the cell summing to 1 and positive "
-            "weights summing to 1 expected"
-        )
-    return Quadrature(bary, w)
+def _cell_volumes(mesh: TriMesh, depth: float) -> np.ndarray:
+    """Volume [m^3] of each cell: its area times ``2 pi r`` at the centroid (axisymmetric) or
+    the slice ``depth``."""
+    area = mesh.cell_areas()[:, None]
+    if mesh.axisymmetric:
+        centroid = np.matmul(_CENTROID, mesh.points[mesh.cells])  # (cells, 1, 2)
+        return (area * (TWO_PI * centroid[..., 0])).reshape(-1)
+    return (area * float(depth)).reshape(-1)
 
 
 class _Pairs(NamedTuple):
@@ -787,10 +660,6 @@ class _Pairs(NamedTuple):
     def starts(self) -> np.ndarray:
         return np.flatnonzero(np.r_[True, self.tgt[1:] != self.tgt[:-1]])
 
-    def coarsen(self, tgt_per: int, src_per: int) -> _Pairs:
-        """The same weights between cells, for point layouts of ``tgt_per``/``src_per``."""
-        return _Pairs(self.tgt // tgt_per, self.src // src_per, self.w, self.n_tgt // tgt_per)
-
 
 class _Averager:
     """Weighted means over the pairs of every target (``np.add.reduceat`` on sorted pairs)."""
@@ -799,25 +668,15 @@ class _Averager:
         self.pairs = pairs
         self.starts = pairs.starts
         if len(self.starts) != pairs.n_tgt:
-            raise ValueError("a new point received no old state")
+            raise ValueError("a new cell received no old state")
         self.wsum = np.add.reduceat(pairs.w, self.starts)
         if np.any(self.wsum <= 0):
-            raise ValueError("a new point received no weight; use a finer sample rule")
-        # Pairs that count for max/majority: not slivers below 1e-9 of the point's volume.
-        self.significant = pairs.w > 1e-9 * np.repeat(
-            self.wsum, np.diff(np.r_[self.starts, len(pairs.w)])
-        )
+            raise ValueError("a new cell received no weight")
 
     def mean(self, values: np.ndarray) -> np.ndarray:
         flat = values.reshape(len(values), -1)[self.pairs.src] * self.pairs.w[:, None]
         out = np.add.reduceat(flat, self.starts, axis=0) / self.wsum[:, None]
         return out.reshape((self.pairs.n_tgt, *values.shape[1:]))
-
-    def maximum(self, values: np.ndarray) -> np.ndarray:
-        flat = values.reshape(len(values), -1)[self.pairs.src]
-        flat = np.where(self.significant[:, None], flat, np.iinfo(flat.dtype).min)
-        out = np.maximum.reduceat(flat, self.starts, axis=0)
-        return out.reshape((self.pairs.n_tgt, *values.shape[1:])).astype(values.dtype)
 
 
 #: with ``conservative="local"``, the share of its nearest old cell's density a new cell wholly
@@ -915,7 +774,7 @@ def _overlap_pairs(
         np.ascontiguousarray(new_mesh.cells),
     )
     w = TWO_PI * mom if new_mesh.axisymmetric else area * float(depth)
-    v_new = _qp_volumes(new_mesh, CENTROID, depth).reshape(-1)
+    v_new = _cell_volumes(new_mesh, depth)
     covered = np.bincount(tgt, weights=w, minlength=new_mesh.n_cells)
     uncovered = float(max(v_new.sum() - covered.sum(), 0.0) / v_new.sum())
     lost = src < 0
@@ -932,30 +791,26 @@ def transfer_cell_state(
     old_mesh: TriMesh,
     new_mesh: TriMesh,
     state: State,
-    declared: Mapping[str, tuple[int, ...]],
+    declared: Mapping[str, Variable],
     *,
     particle_density: float = 1.0,
     cell_mass: np.ndarray | None = None,
     conservative: Literal["global", "local", "none"] = "global",
-    method: Literal["auto", "overlap", "sample"] = "auto",
-    quadrature: Quadrature = CENTROID,
-    new_quadrature: Quadrature | None = None,
-    samples: Quadrature | None = None,
     depth: float = 1.0,
     locator: PointLocator | None = None,
 ) -> CellTransfer:
-    """Average the quadrature-point state of ``old_mesh`` onto ``new_mesh``.
+    """Carry the cell state of ``old_mesh`` onto ``new_mesh`` (see the module docstring).
 
     Parameters
     ----------
     old_mesh, new_mesh : TriMesh
         The deformed mesh the state lives on and the new mesh of its domain.
     state : State
-        Plugin state on ``old_mesh``: every array has ``n_old_cells * q`` rows, cell-major
-        (row ``c * q + j`` is point ``j`` of cell ``c``), in the TriMesh cell order.
-    declared : mapping of str to tuple of int
-        ``model.state_variables()``: the name and trailing shape of every array to transfer.
-        The state must hold exactly these arrays (an undeclared one would be lost silently).
+        Plugin state on ``old_mesh``, one row per cell in the TriMesh cell order.
+    declared : mapping of str to Variable
+        ``model.state_variables()``: the trailing shape of every array and how it transfers.
+        The state must hold exactly these arrays (an undeclared one would be lost silently),
+        and at most one of them is the ``"solid_fraction"`` (the void ratio).
     particle_density : float
         ``rho_p`` [kg/m^3] that turns solid volumes into masses (the default 1.0 reports solid
         volumes [m^3]); it cancels out of the transferred void ratio.
@@ -964,23 +819,9 @@ def transfer_cell_state(
         returned for the new cells.
     conservative : {"global", "local", "none"}
         ``"global"``: scale the new densities (solid fractions, cell masses) so the total mass
-        equals the old one; ``"local"`` (``method="overlap"`` only): each old cell's mass goes
-        to the new cells that overlap it, in proportion to the overlap (:class:`_LocalRemap`);
-        ``"none"``: keep the raw averages.
-    method : {"auto", "overlap", "sample"}
-        ``"overlap"``: weights are the exact volumes of the intersections of each new cell with
-        the old cells (clipped on the fly, nothing stored), so the raw mass is kept to round-off
-        where the domains coincide; one point per cell only. ``"sample"``: weights of the
-        points of ``samples`` located in the old mesh; any point layout. ``"auto"`` (default):
-        ``"overlap"`` for one-point layouts, else ``"sample"``.
-    quadrature : Quadrature
-        Layout of the old state in each cell (default the centroid, one point per cell). With
-        several points, a sample takes the value of the nearest point (barycentric distance).
-    new_quadrature : Quadrature, optional
-        Layout of the new state (default ``quadrature``). With several points, each averages
-        the samples nearest to it.
-    samples : Quadrature, optional
-        Rule sampling each new cell for ``"sample"`` (default :func:`sample_rule` ``(1)``).
+        equals the old one; ``"local"``: each old cell's mass goes to the new cells that overlap
+        it, in proportion to the overlap (:class:`_LocalRemap`); ``"none"``: keep the raw
+        averages.
     depth : float
         Out-of-plane thickness [m] of a plane-strain slice (masses only; ignored when
         axisymmetric, where the volume element is ``2 pi r``).
@@ -1000,64 +841,45 @@ def transfer_cell_state(
     """
     if conservative not in ("global", "local", "none"):
         raise ValueError(f"conservative = {conservative!r}; allowed: 'global', 'local', 'none'")
-    if method not in ("auto", "overlap", "sample"):
-        raise ValueError(f"method = {method!r}; allowed: 'auto', 'overlap', 'sample'")
     if old_mesh.axisymmetric != new_mesh.axisymmetric:
         raise ValueError("old_mesh and new_mesh differ in axisymmetry")
     _check_meshes(old_mesh, new_mesh)
-    q_old = _check_rule(quadrature, "quadrature")
-    q_new = _check_rule(
-        new_quadrature if new_quadrature is not None else quadrature, "new_quadrature"
-    )
-    nq_old, nq_new = len(q_old.weights), len(q_new.weights)
-    if method == "auto":
-        method = "overlap" if nq_old == nq_new == 1 else "sample"
-    if method == "overlap" and not nq_old == nq_new == 1:
-        raise ValueError("method='overlap' needs one point per cell on both meshes")
-    if conservative == "local" and method != "overlap":
-        raise ValueError("conservative='local' needs method='overlap' (one point per cell)")
-    n_old = old_mesh.n_cells * nq_old
     if set(state.fields) != set(declared):
         raise ValueError(
             f"state holds {sorted(state.fields)} but the model declares {sorted(declared)}"
         )
-    for name, shape in declared.items():
+    for name, var in declared.items():
         arr = state.fields[name]
-        if arr.shape != (n_old, *tuple(shape)):
+        if arr.shape != (old_mesh.n_cells, *tuple(var.shape)):
             raise ValueError(
-                f"state.{name}: shape {arr.shape}; expected {(n_old, *shape)} "
-                f"({old_mesh.n_cells} cells x {nq_old} points)"
+                f"state.{name}: shape {arr.shape}; expected {(old_mesh.n_cells, *var.shape)}"
             )
+    carriers = [name for name, var in declared.items() if var.transfer == SOLID_FRACTION]
+    if len(carriers) > 1:
+        raise ValueError(f"state: {carriers} all declare the solid fraction; at most one may")
+    void_ratio = carriers[0] if carriers else None
     loc = locator or PointLocator(old_mesh.points, old_mesh.cells)
 
-    fallback = None
-    if method == "overlap":
-        pairs, uncovered, fallback = _overlap_pairs(old_mesh, new_mesh, loc, depth)
-        where = loc(new_mesh.points)
-    else:
-        pairs, uncovered, where = _sample_pairs(
-            old_mesh, new_mesh, loc, q_old, q_new, samples, depth
-        )
+    pairs, uncovered, fallback = _overlap_pairs(old_mesh, new_mesh, loc, depth)
+    where = loc(new_mesh.points)
     avg = _Averager(pairs)
     new_fields: dict[str, np.ndarray] = {}
-    for name in declared:
+    for name, var in declared.items():
         arr = state.fields[name]
-        if name == VOID_RATIO:
-            continue
-        if arr.dtype == np.bool_:
-            new_fields[name] = avg.mean(arr.astype(float)) >= 0.5
-        elif np.issubdtype(arr.dtype, np.integer):
-            new_fields[name] = avg.maximum(arr)
-        else:
+        if var.transfer == MEAN:
             new_fields[name] = avg.mean(arr.astype(float, copy=False)).astype(arr.dtype)
+        elif var.transfer == MAJORITY:
+            new_fields[name] = avg.mean(arr.astype(float)) >= 0.5
+        elif var.transfer == RESET:
+            new_fields[name] = np.zeros((new_mesh.n_cells, *var.shape), dtype=arr.dtype)
 
     # Mass: average the solid fraction 1/(1+e) (bulk density / rho_p), then correct globally.
-    v_new = _qp_volumes(new_mesh, q_new, depth).reshape(-1)
+    v_old = _cell_volumes(old_mesh, depth)
+    v_new = _cell_volumes(new_mesh, depth)
     rho_p = float(particle_density)
     e_mass = (math.nan, math.nan, 1.0)
-    if VOID_RATIO in declared:
-        v_old = _qp_volumes(old_mesh, q_old, depth).reshape(-1)
-        phi_old = 1.0 / (1.0 + np.asarray(state.fields[VOID_RATIO], dtype=float))
+    if void_ratio is not None:
+        phi_old = 1.0 / (1.0 + np.asarray(state.fields[void_ratio], dtype=float))
         if conservative == "local":
             remap = _LocalRemap(old_mesh, new_mesh, pairs, fallback, v_old, v_new)
             phi_cap = remap.densest(phi_old)
@@ -1068,8 +890,8 @@ def transfer_cell_state(
         fac = before / raw if conservative == "global" else 1.0
         phi_new *= fac
         if np.any(phi_new <= 0):
-            raise ValueError("void_ratio: the transferred solid fraction is not positive")
-        new_fields[VOID_RATIO] = (1.0 / phi_new - 1.0).astype(state.fields[VOID_RATIO].dtype)
+            raise ValueError(f"{void_ratio}: the transferred solid fraction is not positive")
+        new_fields[void_ratio] = (1.0 / phi_new - 1.0).astype(state.fields[void_ratio].dtype)
         e_mass = (before, raw, fac)
 
     new_mass = None
@@ -1078,19 +900,16 @@ def transfer_cell_state(
         m_old = np.asarray(cell_mass, dtype=float).reshape(-1)
         if m_old.shape != (old_mesh.n_cells,):
             raise ValueError(f"cell_mass: shape {m_old.shape}; expected ({old_mesh.n_cells},)")
-        rho_old = m_old / _qp_volumes(old_mesh, CENTROID, depth).reshape(-1)
-        cell_avg = avg if nq_old == nq_new == 1 else _Averager(pairs.coarsen(nq_new, nq_old))
-        v_cell = _qp_volumes(new_mesh, CENTROID, depth).reshape(-1)
+        rho_old = m_old / v_old
         if conservative == "local":
             rise = 1.0 + LOCAL_CAP
-            if VOID_RATIO not in declared:
-                remap = _LocalRemap(old_mesh, new_mesh, pairs, fallback,
-                                    _qp_volumes(old_mesh, CENTROID, depth).reshape(-1), v_cell)
+            if void_ratio is None:
+                remap = _LocalRemap(old_mesh, new_mesh, pairs, fallback, v_old, v_new)
             else:  # the bulk density may rise as far as the solid fraction
                 rise = phi_cap / float(phi_old.max())
             new_mass = remap.cap(remap(m_old), rise * float(rho_old.max()))
         else:
-            new_mass = cell_avg.mean(rho_old) * v_cell
+            new_mass = avg.mean(rho_old) * v_new
         before, raw = float(m_old.sum()), float(new_mass.sum())
         fac = before / raw if conservative == "global" else 1.0
         new_mass *= fac
@@ -1102,12 +921,11 @@ def transfer_cell_state(
             raise ValueError(f"state.{name}: non-finite values after the transfer")
     if new_mass is not None:
         after = float(new_mass.sum())
-    elif VOID_RATIO in declared:
-        after = rho_p * float((1.0 / (1.0 + out.fields[VOID_RATIO])) @ v_new)
+    elif void_ratio is not None:
+        after = rho_p * float((1.0 / (1.0 + out.fields[void_ratio])) @ v_new)
     else:
         after = math.nan
     report = TransferReport(
-        method=method,
         mass_before=masses[0],
         mass_after_raw=masses[1],
         mass_after=after,
@@ -1120,35 +938,3 @@ def transfer_cell_state(
     )
     logger.info("%s", report)
     return CellTransfer(out, new_mass, report)
-
-
-def _sample_pairs(
-    old_mesh: TriMesh,
-    new_mesh: TriMesh,
-    locator: PointLocator,
-    q_old: Quadrature,
-    q_new: Quadrature,
-    samples: Quadrature | None,
-    depth: float,
-) -> tuple[_Pairs, float, Location]:
-    """Pairs (new point, old point) from sample points of the new cells located in the old."""
-    rule = _check_rule(samples if samples is not None else sample_rule(1), "samples")
-    n_cells, nq_new, nq_old = new_mesh.n_cells, len(q_new.weights), len(q_old.weights)
-    xs = np.matmul(rule.barycentric, new_mesh.points[new_mesh.cells])  # (cells, ns, 2)
-    loc = locator(xs.reshape(-1, 2))
-    src = loc.cell
-    if nq_old > 1:  # the old point nearest to the sample (in barycentric coordinates)
-        d2 = ((loc.barycentric[:, None, :] - q_old.barycentric[None]) ** 2).sum(axis=2)
-        src = src * nq_old + d2.argmin(axis=1)
-    # Sample weight [m^3]: rule weight x area x volume element; each sample feeds the new point
-    # nearest to it.
-    w = (
-        rule.weights[None, :]
-        * new_mesh.cell_areas()[:, None]
-        * _volume_element(xs, new_mesh.axisymmetric, depth)
-    ).reshape(-1)
-    owner = ((rule.barycentric[:, None, :] - q_new.barycentric[None]) ** 2).sum(axis=2).argmin(1)
-    tgt = (np.arange(n_cells)[:, None] * nq_new + owner[None, :]).reshape(-1)
-    order = np.argsort(tgt, kind="stable")
-    uncovered = float(w[loc.outside].sum() / w.sum())
-    return _Pairs(tgt[order], src[order], w[order], n_cells * nq_new), uncovered, loc

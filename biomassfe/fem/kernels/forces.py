@@ -32,7 +32,7 @@ def subtract_internal_force(x, cells, stress, mean, axisymmetric, depth, f):
         stress: ``(cells, 3, 3)`` Cauchy stress, Pa, tension positive.
         mean: ``(cells,)`` mean stress ``tr(sigma)/3`` to use instead of the cell's own
             (Pa, tension positive); pass ``stress``'s own mean for the plain element.
-        axisymmetric, depth: as in :func:`biomassfe.fem.kinematics.cell_geometry`.
+        axisymmetric, depth: as in :func:`biomassfe.fem.kernels.kinematics.cell_geometry`.
         f: ``(nodes, 2)`` force accumulator, N (per ``depth`` of slice, or per full
             revolution for axisymmetric meshes).
     """
