@@ -117,9 +117,9 @@ class _StageCtx:
     """Per-stage constants: which components are unknown, the spin."""
 
     __slots__ = ("unknown", "known", "known_diag", "known_shear", "k", "spin", "spin_known",
-                 "flat_unknown", "stress_mask", "name")
+                 "flat_unknown", "stress_mask")
 
-    def __init__(self, kinds, shear_spin: str | None, name: str):
+    def __init__(self, kinds, shear_spin: str | None):
         self.stress_mask = np.array([k == "stress" for k in kinds])
         self.unknown = [c for c in range(6) if kinds[c] == "stress"]
         self.known = [c for c in range(6) if kinds[c] != "stress"]
@@ -129,7 +129,6 @@ class _StageCtx:
         self.spin = shear_spin is not None
         self.spin_known = self.spin and kinds[3] != "stress"
         self.flat_unknown = [int(FLAT_POSITION[c]) for c in self.unknown]
-        self.name = name
 
 
 class _Driver:
@@ -151,8 +150,6 @@ class _Driver:
         self.prev_inc = [0.0] * 6
         self.prev_dt = 1.0
         self.prev_known = 0.0
-        self.calls = 0
-        self.steps = 0
         self._batches: dict[int, tuple] = {}
         self.where = ""
 
@@ -218,7 +215,6 @@ class _Driver:
         else:
             self.model.update(B, D, W, dt)
             sig = B.stress.reshape(m, 9)
-        self.calls += 1
         return B, pairs, sig, D, W
 
     def _accept(self, ctx, pairs, D, W, d0: list, dt: float, t1: float) -> None:
@@ -244,7 +240,6 @@ class _Driver:
         self.prev_dt = dt
         self.prev_known = max((abs(d0[c]) for c in ctx.known), default=0.0)
         self.t = t1
-        self.steps += 1
 
     # steps -------------------------------------------------------------------------------
     def step(self, ctx: _StageCtx, target_a: list, target_b: list, t0: float, t1: float,
@@ -364,7 +359,7 @@ class _Driver:
         if stage.zero_strain:
             self.F = _I3.copy()
         kinds = [c.kind for c in stage.controls]
-        ctx = _StageCtx(kinds, stage.shear_spin, name)
+        ctx = _StageCtx(kinds, stage.shear_spin)
         mask = ctx.stress_mask
         start = np.where(mask, self.stress_vec(), self.strain_vec())
         f = np.asarray(stage.row_fractions, dtype=float)
@@ -424,7 +419,7 @@ class _Driver:
                         kinds2[c] = "stress" if watch_stress else "strain"
                         tg_a2[c] = before[c]
                         tg_b2[c] = stop.value
-                    ctx2 = _StageCtx(kinds2, stage.shear_spin, name)
+                    ctx2 = _StageCtx(kinds2, stage.shear_spin)
                     self.step(ctx2, tg_a2, tg_b2, ta, ta + theta * (tb - ta))
                     if rows is not None:
                         rows.append(self._row(index))
@@ -444,39 +439,29 @@ class _Driver:
                 float(self.state.void_ratio[0]), index)
 
 
-def _initial_state(model, program: Program, state, e0, p0):
+def _initial_state(model, program: Program, state):
     if state is not None:
-        if e0 is not None or p0 is not None:
-            raise ProgramError("give either a starting state or e0/p0, not both")
         if state.n != 1:
             raise ProgramError(f"the starting state must hold one point, it holds {state.n}")
         return state.copy()
-    e = program.e0 if e0 is None else float(e0)
-    if not (math.isfinite(e) and e > 0):
-        raise ProgramError(f"e0 = {e0!r} is invalid; allowed: (0, inf)")
-    if p0 is not None and not (math.isfinite(p0) and p0 > 0):
-        raise ProgramError(f"p0 = {p0!r} Pa is invalid; allowed: (0, inf) Pa")
-    s = program.initial_local_stress(p0)
+    s = program.initial_local_stress()
     if program.frame is not None:
         R = np.asarray(program.frame, dtype=float)
         s = R @ s @ R.T
-    return model.initial_state(1, s, e)
+    return model.initial_state(1, s, program.e0)
 
 
-def run_element(model, program: Program, state=None, *, e0: float | None = None,
-                p0: float | None = None, stress_rtol: float = 1e-9) -> History:
+def run_element(model, program: Program, state=None) -> History:
     """Run ``program`` on one material point of ``model``; returns the recorded rows.
 
     Args:
         model: a :class:`constitutive.MaterialModel`.
         program: the loading program (:mod:`biomassfe.lab.programs` builds the usual ones).
-        state: optional starting state of one point (then ``e0``/``p0`` must be None).
-        e0: initial void ratio, overriding the program's.
-        p0: initial mean pressure in Pa (compression positive), overriding the program's.
-        stress_rtol: stress-controlled components are met to ``stress_rtol * max(|sigma|, 1 Pa)``.
+        state: the starting state of one point (default: the program's ``e0`` and initial
+            stress). Stress-controlled components are met to ``1e-9 * max(|sigma|, 1 Pa)``.
     """
-    st = _initial_state(model, program, state, e0, p0)
-    drv = _Driver(model, st, program.frame, program.frame_spin, stress_rtol)
+    st = _initial_state(model, program, state)
+    drv = _Driver(model, st, program.frame, program.frame_spin)
     rows: list = []
     started = False
     for i, stage in enumerate(program.stages):
@@ -489,5 +474,4 @@ def run_element(model, program: Program, state=None, *, e0: float | None = None,
     t, sl, sg, F, e, idx = zip(*rows, strict=True)
     time = np.array(t) - t[0]
     return History(time=time, stress=np.array(sl), stress_global=np.array(sg), F=np.array(F),
-                   void_ratio=np.array(e), stage=np.array(idx), state=drv.state,
-                   F_final=drv.F, steps=drv.steps, model_calls=drv.calls)
+                   void_ratio=np.array(e), stage=np.array(idx), state=drv.state)

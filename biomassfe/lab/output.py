@@ -76,14 +76,13 @@ def model_meta(model) -> dict:
     return meta
 
 
-def run_program(model, program: Program, state=None, *, e0: float | None = None,
-                p0: float | None = None) -> Recording:
+def run_program(model, program: Program) -> Recording:
     """Simulate ``program`` and return it as a :class:`Recording` (compression positive).
 
     Columns are the program's (default: all columns of its test); ``time_s`` is always
     written. ``# e0:`` is the void ratio at the first recorded row.
     """
-    hist = run_element(model, program, state, e0=e0, p0=p0)
+    hist = run_element(model, program)
     return recording_from_history(model, program, hist)
 
 

@@ -176,12 +176,6 @@ class LoadStage:
             if t.shape != (len(f), 6) or not np.isfinite(t).all():
                 raise ProgramError(f"{where}table must be finite with shape ({len(f)}, 6)")
 
-    @property
-    def n_steps(self) -> int:
-        if isinstance(self.substeps, tuple):
-            return sum(self.substeps)
-        return len(self.row_fractions) * self.substeps
-
 
 def make_stage(duration_s: float, *, rows: int | Iterable[float] = 1,
                substeps: int | Iterable[int] = 1,
@@ -278,12 +272,11 @@ class Program:
             if O.shape != (3, 3) or not np.allclose(O, -O.T, atol=0.0):
                 raise ProgramError("frame_spin must be a skew 3x3 matrix (1/s)")
 
-    def initial_local_stress(self, p0: float | None = None) -> np.ndarray:
+    def initial_local_stress(self) -> np.ndarray:
         """The initial Cauchy stress in the control frame (tension positive)."""
-        if self.initial_stress is not None and p0 is None:
+        if self.initial_stress is not None:
             return np.array(self.initial_stress, dtype=float)
-        p = self.p0 if p0 is None else float(p0)
-        sa = 3.0 * p / (1.0 + 2.0 * self.K0)
+        sa = 3.0 * self.p0 / (1.0 + 2.0 * self.K0)
         return -np.diag([sa, self.K0 * sa, self.K0 * sa])
 
     @property
@@ -297,7 +290,7 @@ class History:
 
     ``stress`` and ``F`` are in the control frame; ``stress_global`` is what the model holds.
     ``time`` starts at 0 at the first recorded row. ``state`` is the final model state (one
-    point) and ``F_final`` the final deformation gradient, to chain programs.
+    point).
     """
 
     time: np.ndarray
@@ -307,6 +300,3 @@ class History:
     void_ratio: np.ndarray
     stage: np.ndarray
     state: object
-    F_final: np.ndarray
-    steps: int = 0
-    model_calls: int = 0

@@ -8,7 +8,7 @@ tension-positive convention happens here, at the boundary). Invalid arguments ra
 range.
 
 Every test starts from an isotropic stress ``p0_Pa`` (default 10 Pa: the hypoplastic model
-cannot start from zero stress, thesis sec. 2.2.2) or a K0 state (``K0`` = lateral/axial stress
+has no stiffness at zero stress) or a K0 state (``K0`` = lateral/axial stress
 ratio), at void ratio ``e0``; the drained triaxial test starts at the cell pressure unless
 ``consolidate=True``.
 
@@ -148,7 +148,7 @@ def oedometer(stress_levels_Pa: Sequence[float] = (300e3, 10e3), *, e0: float,
 
     Args:
         stress_levels_Pa: axial stresses visited in order (compression positive), e.g.
-            ``(300e3, 10e3)`` loads to 300 kPa and unloads (thesis Fig. 2.1), or
+            ``(300e3, 10e3)`` loads to 300 kPa and unloads, or
             ``(100e3, 20e3, 300e3, 10e3)`` for an unload-reload loop.
         e0: initial void ratio.
         p0_Pa: initial mean pressure (Pa), isotropic unless ``K0`` != 1.
@@ -367,9 +367,9 @@ def simple_shear(normal_stress_Pa: float, shear_strain: float, *, e0: float,
                  rows_per_stage: int = 100, row_interval_s: float | None = None,
                  max_strain_step: float = 2e-3,
                  max_stress_step: float = DEFAULT_MAX_STRESS_STEP) -> Program:
-    """Plane-strain simple shear at constant normal stress (thesis sec. 2.3.3).
+    """Plane-strain simple shear at constant normal stress.
 
-    The thesis's surrogate of the Schulze ring-shear test: the normal stress (x) is held, the
+    A surrogate of the Schulze ring-shear test: the normal stress (x) is held, the
     lateral strains (y, z) are zero, the shear strain ``gamma = u_y / h0`` is driven with the
     velocity gradient ``L = gamma_dot e_y (x) e_x`` (spin included).
 

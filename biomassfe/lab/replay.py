@@ -229,16 +229,13 @@ def without_seating(recording: Recording, seat: Seating | None = None) -> Record
 
 
 def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
-                   p_min: float = P0_DEFAULT,
-                   max_step: tuple[float, float] | None = None,
-                   denoise: bool = True) -> tuple[Program, dict]:
+                   p_min: float = P0_DEFAULT, denoise: bool = True) -> tuple[Program, dict]:
     """The program that reproduces ``recording``'s loading (see :func:`replay`).
 
     ``recording`` must start at or above its seating floor (:func:`without_seating`); driven
     stress targets of later rows below the floor are raised to it. A staged recording gives
-    one program stage per recording stage, each under its own control. ``max_step``: the
-    (nominal strain, relative stress) step limits of the automatic substeps (default
-    :data:`AUTO_STRAIN_STEP`, :data:`AUTO_STRESS_STEP`). ``denoise``: drive the model with the
+    one program stage per recording stage, each under its own control; the automatic substeps
+    (``substeps_per_row`` None) are :func:`auto_substeps`'. ``denoise``: drive the model with the
     denoised paths of the driving channels (:mod:`biomassfe.lab.denoise`), stage by stage;
     ``Program.denoised`` says which were denoised and how. Returns the program and the strain
     offsets of the first row.
@@ -255,8 +252,6 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
             isinstance(substeps_per_row, (int, np.integer)) and substeps_per_row >= 1):
         raise ProgramError(f"substeps_per_row = {substeps_per_row!r} is invalid; allowed: an "
                            "integer >= 1, or None (automatic)")
-    limits = {} if max_step is None else {"strain_step": float(max_step[0]),
-                                          "stress_step": float(max_step[1])}
     n = rec.n
     if n < 2:
         raise RecordingError("replay needs at least two rows", path=rec.path)
@@ -310,7 +305,7 @@ def replay_program(recording: Recording, *, substeps_per_row: int | None = None,
                 start = np.where(np.array(kinds) == "stress", s0.reshape(9)[FLAT_POSITION], 0.0)
             else:
                 start = table[a - 1]
-            subs = auto_substeps(kinds, table[a:b], start, p_min, **limits)
+            subs = auto_substeps(kinds, table[a:b], start, p_min)
         else:
             subs = int(substeps_per_row)
         name = "replay" if part.number is None else f"replay stage {part.number}"
@@ -540,7 +535,7 @@ def _replay_targets(rec: Recording, ctl, floor_Pa: float, first: int, offsets: d
 
 
 def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
-           state=None, denoise: bool = True) -> Recording:
+           denoise: bool = True) -> Recording:
     """Reproduce ``recording``'s loading program with ``model``.
 
     The ``# control:`` line and the controlled columns define the path (e.g. a drained
@@ -552,7 +547,7 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
     before it, so the path has no jump at a stage boundary. Rows are one unit of time apart
     when there is no ``time_s`` column. The start is the first replayed row's stress
     (``# K0:`` or isotropic where the lateral stress was not measured; at least 10 Pa
-    isotropic) and void ratio, unless a ``state`` is given.
+    isotropic) and void ratio.
 
     Zero load. The model has no stiffness at zero stress, so a stress-driven test
     (oedometer driven by ``axial_stress_Pa``, isotropic by ``mean_stress_Pa``) that starts at
@@ -598,7 +593,7 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
     rec = without_seating(recording, seat)
     k = seat.rows
     prog, offsets = replay_program(rec, substeps_per_row=substeps_per_row, denoise=denoise)
-    cols = replay_columns(model, recording, rec, k, prog, offsets, state=state)
+    cols = replay_columns(model, recording, rec, k, prog, offsets)
     meta = dict(recording.meta)
     meta.update(model_meta(model))
     meta["particle_density_kg_m3"] = recording.meta.get(
@@ -617,22 +612,19 @@ def replay(model, recording: Recording, *, substeps_per_row: int | None = None,
 
 
 def replay_columns(model, recording: Recording, rec: Recording, seating_rows: int,
-                   prog: Program, offsets: dict, *, state=None,
+                   prog: Program, offsets: dict, *,
                    rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Run a replay program; returns the columns of the replayed recording.
 
     ``rec`` is ``recording`` less its ``seating_rows`` seating rows (:func:`without_seating`),
-    ``prog`` and ``offsets`` are what :func:`replay_program` made of ``rec`` and ``state`` is the
-    start state (default: the program's). The program drives to every row of ``rec``, or to
-    its ``rows`` alone, and then the values at the other rows are interpolated in time. The
-    seating rows hold the start state; ``time_s`` and ``stage`` are the recording's. A failed
-    step raises :class:`ConvergenceError` naming the file, the row and its time.
+    ``prog`` and ``offsets`` are what :func:`replay_program` made of ``rec``. The program drives
+    to every row of ``rec``, or to its ``rows`` alone, and then the values at the other rows are
+    interpolated in time. The seating rows hold the start state; ``time_s`` and ``stage`` are the
+    recording's. A failed step raises :class:`ConvergenceError` naming the file, the row and its
+    time.
     """
     k = seating_rows
-    if state is not None:
-        st = state.copy()
-    else:
-        st = model.initial_state(1, prog.initial_local_stress(), prog.e0)
+    st = model.initial_state(1, prog.initial_local_stress(), prog.e0)
     try:
         hist = run_element(model, prog, st)
     except ConvergenceError as exc:

@@ -109,8 +109,8 @@ def test_replay_reproduces_simulated_recording(which, sand, pine, tmp_path):
         "triaxial-extension": (sand, P.triaxial_extension(100e3, 0.05, e0=0.7)),
         "simple-shear": (pine, P.simple_shear(10e3, 0.5, e0=1.2, max_strain_step=0.1)),
     }[which]
-    assert sum(s.n_steps for s in prog.stages if s.record) == sum(
-        len(s.row_fractions) for s in prog.stages if s.record)
+    # one driver step per row (every substep >= 1)
+    assert all(set(np.atleast_1d(s.substeps)) == {1} for s in prog.stages if s.record)
     rec = run_program(model, prog)
     write_recording(tmp_path / "r.csv", rec)
     out = replay(model, read_recording(tmp_path / "r.csv"), substeps_per_row=1)
