@@ -15,7 +15,7 @@ from biomassfe.lab.output import run_program
 from biomassfe.lab.program import FIXED, Program, ProgramError, Stop, make_stage, strain, stress
 from biomassfe.lab.replay import replay
 from biomassfe.recordings import read_recording, write_recording
-from constitutive.base import MaterialModel
+from constitutive.base import CONVERGED, MaterialModel
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 I3 = np.eye(3)
@@ -249,6 +249,7 @@ class _Inert(MaterialModel):
 
     def update(self, state, D, W, dt):
         state.void_ratio[:] = state.void_ratio * (1 + np.einsum("nii->n", D) * dt)
+        return CONVERGED
 
     def wave_speed(self, state):
         return np.ones(state.n)
