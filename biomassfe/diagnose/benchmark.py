@@ -36,7 +36,10 @@ from dataclasses import asdict
 
 import numpy as np
 
-from .pipeline import Settings, diagnose
+from constitutive.extensions import DECLARED
+
+from .pipeline import diagnose
+from .problem import Settings
 from .synthetic import MECHANISMS, make_case
 
 TARGETS = {"recovery": 0.90, "false_alarms": 0.05, "rmse_reduction": 0.50}
@@ -211,8 +214,7 @@ def run_benchmark(per_mechanism: int = 6, controls: int = 6, seed: int = 2016073
 def format_summary(s: dict) -> str:
     """The confusion matrix and the figures as plain text."""
     verdicts = s["verdicts"]
-    short = {v: v.replace("small_strain_stiffness", "small_strain").replace(
-        "particle_compliance", "particle").replace("rate_dependence", "rate") for v in verdicts}
+    short = {v: DECLARED[v].short if v in DECLARED else v for v in verdicts}
     w = max(len(x) for x in list(short.values()) + ["truth \\ verdict"]) + 1
     lines = ["confusion matrix (rows: hidden truth, columns: verdict)",
              "truth \\ verdict".ljust(w) + "".join(short[v].rjust(w) for v in verdicts)]

@@ -12,84 +12,57 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from .fitting import Param
+from biomassfe.calibration.core import Param
+from constitutive.extensions import MECHANISMS, Form, declared, mechanism_parameters
 
-#: at most this many parameters of a mechanism are fitted: the first declared ones (strength,
-#: then scale); the others keep their defaults (they shape rather than size the effect and are
-#: rarely identifiable from element tests)
+#: at most this many parameters of a mechanism are fitted when it names no free set
+#: (:attr:`constitutive.extensions.Mechanism.free`): the first declared ones
 MAX_FREE = 2
-#: mechanisms that free a named set instead: the sharpness ``chi`` of the intergranular-strain
-#: transition decides how quickly the stiffness after a reversal decays (gradually in a soft
-#: granulate, late and suddenly in Niemunis & Herle's sands)
-FREE_OF = {"small_strain_stiffness": ("m_R", "R", "chi"),
-           # the degradation-curve law has no chi: its shape is fixed
-           ("small_strain_stiffness", "as a degradation curve"): ("m_R", "R")}
 #: lower bound given to a log-scaled parameter whose declared range starts at 0 (its
 #: switch-off): this fraction of the upper bound
 LOG_FLOOR = 1e-4
 
-#: discrete shapes of a mechanism, each screened and refitted as a candidate of its own:
-#: (label, values of parameters that are not fitted). The creep direction decides whether an
-#: oedometric hold relaxes the radial stress, which a recording of it shows directly; as a
-#: free third parameter it made the fits too slow for the time budget. The stiffness after a
-#: reversal is either the intergranular strain's (elastic right after the reversal, back to
-#: the base after a strain of a few R) or a degradation curve (the whole response, inelastic
-#: part included, m_R times stiffer at the reversal, falling with the strain since it).
-FORMS = {"creep": (("along proportional straining", {"omega": 0.0}),
-                   ("along the stress", {"omega": 1.0})),
-         "small_strain_stiffness": (("as intergranular strain", {"law": 0.0}),
-                                    ("as a degradation curve", {"law": 1.0}))}
 
-
-def forms(name: str) -> tuple[tuple[str, dict[str, float]], ...]:
-    """The shapes of mechanism ``name`` to screen (:data:`FORMS`; one unlabelled otherwise)."""
-    return FORMS.get(name, (("", {}),))
-
-
-def library() -> dict[str, type]:
-    """``constitutive.extensions.MECHANISMS`` (imported on first use)."""
-    from constitutive.extensions import MECHANISMS
-
-    return dict(MECHANISMS)
+def forms(name: str) -> tuple[Form, ...]:
+    """The shapes of mechanism ``name`` to screen, each a candidate of its own."""
+    return declared(name).forms
 
 
 def description(name: str) -> str:
-    return str(getattr(library()[name], "description", name))
+    return str(getattr(declared(name).model, "description", name))
 
 
 def applies_to(name: str) -> tuple[str, ...]:
-    return tuple(getattr(library()[name], "applies_to", ()))
+    return tuple(getattr(declared(name).model, "applies_to", ()))
 
 
 def applicable(tests: Sequence[str], names: Sequence[str] | None = None) -> list[str]:
     """Mechanisms (in library order) that apply to at least one of ``tests`` and have a
     constitutive implementation."""
-    lib = library()
     out = []
-    for name in lib if names is None else names:
-        if name not in lib:
-            raise KeyError(f"unknown mechanism {name!r}; known: {sorted(lib)}")
-        if not getattr(lib[name], "implemented", True):
+    for name in MECHANISMS if names is None else names:
+        if name not in MECHANISMS:
+            raise KeyError(f"unknown mechanism {name!r}; known: {sorted(MECHANISMS)}")
+        if not getattr(MECHANISMS[name], "implemented", True):
             continue  # declared for other recordings (wall friction: hoppers), no model yet
         if set(applies_to(name)) & set(tests):
             out.append(name)
     return out
 
 
-def parameters(name: str, form: str = "") -> tuple[list[Param], dict[str, float],
-                                                   dict[str, float]]:
-    """Free parameters of mechanism ``name`` (in its form labelled ``form``), its switch-off
-    values and its defaults.
+def parameters(name: str, form: Form | None = None) -> tuple[list[Param], dict[str, float],
+                                                          dict[str, float]]:
+    """Free parameters of mechanism ``name`` (in its shape ``form``), its switch-off values and
+    its defaults.
 
     The search range is the declared ``fit_lo``/``fit_hi`` where given (else the bounds);
     parameters declared ``fit=False`` (measured properties) are not freed and keep their
-    defaults, and so do the fittable ones beyond the first :data:`MAX_FREE` (or those not
-    named in :data:`FREE_OF`, under ``(name, form)`` first, then ``name``).
+    defaults, and so do the fittable ones not named free by the form or else the mechanism
+    (:class:`constitutive.extensions.Mechanism`), or, where neither names them, those beyond
+    the first :data:`MAX_FREE`.
     """
-    from constitutive.extensions import mechanism_parameters
-
     spec = mechanism_parameters(name)
-    named = FREE_OF.get((name, form), FREE_OF.get(name))
+    named = form.free if form is not None and form.free is not None else declared(name).free
     out, off, default = [], {}, {}
     for field, d in spec.items():
         if d.get("default") is not None:
@@ -109,8 +82,8 @@ def parameters(name: str, form: str = "") -> tuple[list[Param], dict[str, float]
         lo_f = float(lo)
         if log and lo_f <= 0:
             lo_f = float(hi) * LOG_FLOOR
-        out.append(Param(field, "mechanism", lo_f, float(hi), log, str(d.get("unit", "")),
-                         str(d.get("doc", ""))))
+        out.append(Param(name=field, owner="mechanism", lo=lo_f, hi=float(hi), log=log,
+                         unit=str(d.get("unit", "")), doc=str(d.get("doc", ""))))
     return out, off, default
 
 

@@ -22,12 +22,13 @@ diagnoses them and prints the confusion matrix and the figures; with ``--out`` i
 ``benchmark.json`` and ``benchmark.md``. Exit code 0 when it ran (the targets are reported,
 not enforced: a benchmark measures).
 
-The lead's ``biomassfe/cli.py`` calls :func:`register` with its subparsers.
+``biomassfe/cli.py`` calls :func:`register` with its subparsers.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -97,18 +98,18 @@ def register(subparsers) -> None:
 def _settings(args):
     from biomassfe.cli_checks import check_max_rows
 
-    from .pipeline import Settings
+    from .problem import Settings
 
     s = Settings(seed=int(getattr(args, "seed", 0) or 0))
     max_rows = getattr(args, "max_rows", None)
     check_max_rows(max_rows)
     if max_rows is not None:
-        s.max_rows = int(max_rows) or None
+        s = dataclasses.replace(s, max_rows=int(max_rows) or None)
     budget = getattr(args, "time_budget", None)
     if budget is not None:
         if not budget > 0:
             raise ValueError(f"--time-budget = {budget!r} s; allowed: > 0")
-        s.time_budget_s = float(budget)
+        s = dataclasses.replace(s, time_budget_s=float(budget))
     return s
 
 
@@ -121,7 +122,8 @@ def run(args) -> int:
     )
     from biomassfe.recordings import read_recordings
 
-    from .pipeline import ReplayFailure, diagnose
+    from .fitting import ReplayFailure
+    from .pipeline import diagnose
     from .report import write_report
 
     try:

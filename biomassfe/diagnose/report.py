@@ -7,6 +7,9 @@
 * ``candidates.png``: delta BIC of every candidate (refitted ones solid, screened-only hatched),
   the acceptance line at ``delta_bic_max``;
 * ``report.md``: verdict, numbers, tables, links to the figures.
+
+The verdict's sentence (:func:`verdict_text`, the ``summary`` of the diagnosis) is written here
+too: the words of the diagnosis live in this module.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .locate import axis_of, axis_values
+from .locate import Window, axis_of, axis_values
 
 
 def _plt():
@@ -207,8 +210,8 @@ def _markdown(diag, files) -> str:
     if diag.signatures:
         L += ["", "Signatures (how the model misses, and the physics it points to):", ""]
         for g in diag.signatures:
-            hint = f" -> {g['hint']}" if g.get("hint") else ""
-            L.append(f"- {g['feature']}: {g['text']}{hint}")
+            hint = f" -> {g.hint}" if g.hint else ""
+            L.append(f"- {g.feature}: {g.text}{hint}")
     L += ["", "Residual energy by activity (share vs. fraction of rows):", ""]
     for a in diag.activities[:6]:
         L.append(f"- {a['activity']}: {100 * a['share']:.0f} % of the energy on "
@@ -222,8 +225,8 @@ def _markdown(diag, files) -> str:
             pars = ", ".join(f"{k} = {v:.4g}" + (f" +- {c.stderr[k]:.2g}" if k in c.stderr
                                                  and math.isfinite(c.stderr[k]) else "")
                              for k, v in d["parameters"].items())
-            ho = ("" if c.heldout is None or c.heldout.get("gain") is None
-                  else f"{100 * c.heldout['gain']:.0f} %")
+            ho = ("" if c.heldout is None or c.heldout.gain is None
+                  else f"{100 * c.heldout.gain:.0f} %")
             dbic = "" if d["delta_bic"] is None else f"{d['delta_bic']:.1f}"
             rm = "" if d["rmse"] is None else f"{d['rmse']:.4f}"
             name = c.name + (f" ({c.form_label})" if c.form_label else "")
@@ -243,3 +246,93 @@ def _markdown(diag, files) -> str:
     L += ["", f"Time: {t.get('total_s', 0):.1f} s ({t.get('evaluations', 0)} replays of the set "
           f"while fitting, {t.get('full_evaluations', 0)} at full resolution).", ""]
     return "\n".join(L)
+
+
+# -- the verdict in words --------------------------------------------------------------------
+_PLURAL = {"hold": ("load hold", "load holds"), "reversal": ("load reversal", "load reversals"),
+           "unloading": ("unloading branch", "unloading branches"),
+           "reloading": ("reloading branch", "reloading branches"),
+           "loading": ("loading branch", "loading branches"),
+           "start": ("start of shearing", "starts of shearing"),
+           "pre-peak": ("pre-peak branch", "pre-peak branches"),
+           "post-peak": ("post-peak branch", "post-peak branches"),
+           "large strain": ("large-strain part", "large-strain parts")}
+_NUMBERS = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six"}
+
+
+def where_text(diag) -> str:
+    """'the three load holds (91 % of the residual energy)'."""
+    if not diag.mismatch:
+        return "nowhere in particular"
+    by: dict[str, list[Window]] = {}
+    for w in diag.mismatch:
+        by.setdefault(w.activity, []).append(w)
+    act, ws = max(by.items(), key=lambda kv: sum(w.share for w in kv[1]))
+    share = sum(w.share for w in ws)
+    one, many = _PLURAL.get(act, (act, act))
+    n = len(ws)
+    what = f"the {one}" if n == 1 else f"the {_NUMBERS.get(n, str(n))} {many}"
+    tags = sorted(set.intersection(*[set(w.tags) for w in ws]))  # shared by all of them
+    if tags:
+        what += f" ({', '.join(tags)})"
+    files = sorted({w.file for w in ws})
+    if len(files) == 1 and len(diag.recordings) > 1:
+        what += f" of {files[0]}"
+    return f"{what} ({100 * share:.0f} % of the residual energy)"
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.3g}"
+
+
+def verdict_text(diag) -> str:
+    """The verdict of ``diag`` (a :class:`~biomassfe.diagnose.pipeline.Diagnosis`) in a few
+    sentences: where the mismatch lives and what explains it, or why nothing does."""
+    blocks = [s for per in diag.block_stats for s in per]
+    if diag.verdict == "none":
+        pooled = sum(s.S * s.n for s in blocks) / max(sum(s.n for s in blocks), 1)
+        zmax = max(s.z for s in blocks)
+        noise = float(np.median([s.sigma for s in blocks]))
+        return (f"No mismatch beyond noise: after calibration the residuals are white "
+                f"(reduced chi-square {pooled:.2f} against the measured noise of "
+                f"{100 * noise:.2g} % of range, largest lag-1 autocorrelation "
+                f"{zmax:.1f} standard errors); normalised RMSE {diag.rmse_before:.3f}. "
+                "Verdict: none.")
+    where = f"Mismatch lives in {where_text(diag)}"
+    if diag.verdict == "unexplained":
+        scored = [c for c in diag.candidates
+                  if math.isfinite(c.delta_bic if c.refitted else c.screen_delta_bic)]
+        best = next((c for c in sorted(scored, key=lambda c: (
+            c.delta_bic if c.refitted else c.screen_delta_bic))), None)
+        why = ""
+        if best is not None:
+            d = best.delta_bic if best.refitted else best.screen_delta_bic
+            why = f"; the best candidate, {best.name}, reaches delta BIC = {d:.0f}"
+            if best.heldout is not None and best.heldout.failed is not None:
+                why += " but its held-out check failed to replay"
+            elif best.heldout is not None:
+                why += (f" but removes only {100 * best.heldout.gain:.0f} % of the misfit "
+                        "beyond noise on held-out data")
+            elif math.isfinite(best.local_gain):
+                why += (f" but removes only {100 * best.local_gain:.0f} % of the misfit beyond "
+                        "noise where the mismatch lives")
+            elif math.isfinite(best.rmse_gain):
+                why += (f" but removes only {100 * best.rmse_gain:.0f} % of the RMSE beyond "
+                        "noise")
+        hinted = [g for g in diag.signatures if g.hint]
+        sig = ""
+        if hinted:
+            g = hinted[0]
+            sig = (f"; its signature ({g.text}) points to {g.hint.replace('_', ' ')}, which "
+                   "the library's mechanism does not reproduce here")
+        return (f"{where}{sig}; no candidate mechanism explains it{why}. Normalised RMSE "
+                f"{diag.rmse_before:.3f} after calibration. Verdict: unexplained.")
+    c = diag.accepted
+    vals = ", ".join(f"{k} = {_fmt(v)}" + (f" +- {_fmt(c.stderr[k])}" if k in c.stderr and
+                                            math.isfinite(c.stderr[k]) else "")
+                     for k, v in c.values.items())
+    desc = c.description.rstrip(".")
+    name = c.name.replace("_", " ") + (f" {c.form_label}" if c.form_label else "")
+    return (f"{where}; the calibrated base model has no {desc}; adding {name} ({vals}) "
+            f"lowers the normalised RMSE from {diag.rmse_before:.3f} to {diag.rmse_after:.3f} "
+            f"(delta BIC = {c.delta_bic:.0f}).")

@@ -24,6 +24,9 @@ terms a laboratory engineer uses, and which mechanism of the library has that ph
     the recorded large-strain stress ratio at the lower normal stress exceeds the one at the
     higher stress by more than the model's difference plus 3 % -> ``cohesion``.
 
+The mechanism a feature points to is the one whose declaration lists it among its hints
+(:data:`constitutive.extensions.REGISTRY`); a feature no mechanism lists points nowhere.
+
 The model's curves are the recording plus the residual (``sim = rec + r range``), so no replay
 is needed. Signatures are reported with every structured mismatch and name the physics in an
 ``unexplained`` verdict; they never decide a verdict on their own.
@@ -32,8 +35,11 @@ is needed. Signatures are reported with every structured mismatch and name the p
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+
+from constitutive.extensions import REGISTRY
 
 from .fitting import path_columns
 from .locate import driving_rate, segments
@@ -41,6 +47,28 @@ from .locate import driving_rate, segments
 _SHEAR = ("shear_stress_Pa", "deviator_stress_Pa")
 _HOLD_RESPONSE = ("axial_strain", "void_ratio", "volumetric_strain", "shear_strain")
 _NORMAL = ("normal_stress_Pa", "mean_stress_Pa")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Signature:
+    """One feature of the mismatch: where (``file``), the recorded and the model's value of the
+    feature, the mechanism it points to (``hint``, None: none) and a sentence."""
+
+    feature: str
+    file: str
+    recorded: float
+    model: float
+    hint: str | None
+    text: str
+
+    def as_dict(self) -> dict:
+        return {"feature": self.feature, "file": self.file, "recorded": self.recorded,
+                "model": self.model, "hint": self.hint, "text": self.text}
+
+
+def hint_for(feature: str) -> str | None:
+    """The mechanism whose declaration lists ``feature`` among its hints (None: none does)."""
+    return next((m.name for m in REGISTRY if feature in m.hints), None)
 
 
 def _smooth(v: np.ndarray, k: int = 5) -> np.ndarray:
@@ -69,9 +97,9 @@ def _peak_strain(x: np.ndarray, y: np.ndarray) -> float | None:
 
 
 def signatures(recordings: Sequence, blocks: Sequence[np.ndarray], columns: Sequence[list],
-               sigmas: Sequence[Sequence[float]], names: Sequence[str]) -> list[dict]:
-    """All signatures found (module docstring), each a JSON-ready dict."""
-    out: list[dict] = []
+               sigmas: Sequence[Sequence[float]], names: Sequence[str]) -> list[Signature]:
+    """All signatures found (module docstring)."""
+    out: list[Signature] = []
     for k, rec in enumerate(recordings):
         cols = list(columns[k])
         name = names[k]
@@ -88,13 +116,12 @@ def signatures(recordings: Sequence, blocks: Sequence[np.ndarray], columns: Sequ
             if e_rec and e_mod:
                 ratio = e_mod / e_rec
                 if ratio < 0.6 or ratio > 1.6:
-                    early = ratio < 0.6
-                    out.append({
-                        "feature": "early peak" if early else "late peak", "file": name,
-                        "recorded": e_rec, "model": e_mod, "hint": "particle_compliance"
-                        if early else None,
-                        "text": f"the model peaks at {100 * e_mod:.2g} % strain where "
-                                f"{name} peaks at {100 * e_rec:.2g} %"})
+                    feature = "early peak" if ratio < 0.6 else "late peak"
+                    out.append(Signature(
+                        feature=feature, file=name, recorded=e_rec, model=e_mod,
+                        hint=hint_for(feature),
+                        text=f"the model peaks at {100 * e_mod:.2g} % strain where "
+                             f"{name} peaks at {100 * e_rec:.2g} %"))
         # holds and unloading branches
         segs = segments(rec)
         # holds: any measured column that moves while the model's stays (strain growing under
@@ -112,10 +139,11 @@ def signatures(recordings: Sequence, blocks: Sequence[np.ndarray], columns: Sequ
                 d_rec = (y[i1 - n_end + 1:i1 + 1].mean() - y[a:a + n_end].mean()) / rg
                 d_mod = (ym[i1 - n_end + 1:i1 + 1].mean() - ym[a:a + n_end].mean()) / rg
                 if abs(d_rec) > 4 * float(sigmas[k][j]) and abs(d_mod) < abs(d_rec) / 3:
-                    out.append({"feature": "creep in holds", "file": name,
-                                "recorded": d_rec * rg, "model": d_mod * rg, "hint": "creep",
-                                "text": f"{c} moves by {d_rec * rg:.3g} during a hold of "
-                                        f"{name}, the model by {d_mod * rg:.3g}"})
+                    out.append(Signature(
+                        feature="creep in holds", file=name, recorded=d_rec * rg,
+                        model=d_mod * rg, hint=hint_for("creep in holds"),
+                        text=f"{c} moves by {d_rec * rg:.3g} during a hold of {name}, the "
+                             f"model by {d_mod * rg:.3g}"))
                     break
         resp = next((c for c in _HOLD_RESPONSE if c in cols and c not in path), None)
         if resp is None:
@@ -143,12 +171,12 @@ def signatures(recordings: Sequence, blocks: Sequence[np.ndarray], columns: Sequ
             if abs(d_rec - d_mod) > 4 * sig * np.sqrt(2) and abs(d_rec) > 2 * sig:
                 r = d_mod / d_rec if d_rec != 0 else np.inf
                 if r > 1.5 or r < 0.67:
-                    soft = r > 1.5
-                    out.append({"feature": "soft unloading" if soft else "stiff unloading",
-                                "file": name, "recorded": d_rec * rg, "model": d_mod * rg,
-                                "hint": "small_strain_stiffness" if soft else None,
-                                "text": f"on unloading {resp} changes by {d_mod * rg:.3g} in the "
-                                        f"model and {d_rec * rg:.3g} in {name}"})
+                    feature = "soft unloading" if r > 1.5 else "stiff unloading"
+                    out.append(Signature(
+                        feature=feature, file=name, recorded=d_rec * rg, model=d_mod * rg,
+                        hint=hint_for(feature),
+                        text=f"on unloading {resp} changes by {d_mod * rg:.3g} in the model "
+                             f"and {d_rec * rg:.3g} in {name}"))
     out += _pairs(recordings, blocks, columns, names)
     return out
 
@@ -187,18 +215,18 @@ def _ratio_at_large_strain(rec, block, cols):
         np.mean(np.abs(s[tail])))
 
 
-def _contrast(out, info, names, first, second, feature, hint, text) -> None:
+def _contrast(out, info, names, first, second, feature, text) -> None:
     """Append the signature ``feature`` when the recordings' stress-ratio difference between
     tests ``first`` and ``second`` exceeds the model's by 3 % of ``second``'s ratio."""
     d_rec = info[first][0] - info[second][0]
     d_mod = info[first][1] - info[second][1]
     if d_rec - d_mod > 0.03 * info[second][0]:
-        out.append({"feature": feature, "file": f"{names[first]} vs {names[second]}",
-                    "recorded": d_rec, "model": d_mod, "hint": hint,
-                    "text": text.format(rec=d_rec, mod=d_mod)})
+        out.append(Signature(feature=feature, file=f"{names[first]} vs {names[second]}",
+                             recorded=d_rec, model=d_mod, hint=hint_for(feature),
+                             text=text.format(rec=d_rec, mod=d_mod)))
 
 
-def _pairs(recordings, blocks, columns, names) -> list[dict]:
+def _pairs(recordings, blocks, columns, names) -> list[Signature]:
     out = []
     shear = [k for k, r in enumerate(recordings) if r.test in ("simple_shear", "triaxial")]
     info = {k: _ratio_at_large_strain(recordings[k], blocks[k], list(columns[k])) for k in shear}
@@ -214,13 +242,13 @@ def _pairs(recordings, blocks, columns, names) -> list[dict]:
             same_stress = max(sa, sb) < 1.5 * min(sa, sb)
             if qa and qb and same_stress and max(qa, qb) >= 3 * min(qa, qb):
                 fast, slow = (a, b) if qa > qb else (b, a)
-                _contrast(out, info, names, fast, slow, "rate effect", "rate_dependence",
+                _contrast(out, info, names, fast, slow, "rate effect",
                           "the faster test is stronger by {rec:.3f} in stress ratio, the model "
                           "by {mod:.3f}")
             if max(sa, sb) >= 2 * min(sa, sb) and (not qa or not qb or
                                                    max(qa, qb) < 3 * min(qa, qb)):
                 lo, hi = (a, b) if sa < sb else (b, a)
-                _contrast(out, info, names, lo, hi, "low-stress strength", "cohesion",
+                _contrast(out, info, names, lo, hi, "low-stress strength",
                           "the stress ratio at the lower normal stress is higher by {rec:.3f}, "
                           "in the model by {mod:.3f}")
     return out

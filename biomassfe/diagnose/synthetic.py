@@ -8,11 +8,10 @@ response column's range on every measured (not prescribed) column:
   matches the default set): ``phi_c`` +-3 deg, ``h_s`` x/÷ 1.5, ``n`` +-0.04, the limit void
   ratios together x(0.93..1.07), ``alpha`` and ``beta`` x/÷ 1.3;
 * a *mechanism case* adds one mechanism of ``constitutive.extensions`` at a random strength
-  drawn from :data:`STRENGTHS` (ranges where the effect is concealed, not invisible: after
-  calibration of the base model the normalised RMSE of a case is 1.3-6.6 times the 1 % noise,
-  median 2.2, so that at most about half of it can be removed; with the creep, rate and
-  particle ranges halved (a third for particles) it was 1.0-6.6, median 1.6, and a third
-  could be removed); a *control* adds none;
+  drawn from its declared strengths (:data:`STRENGTHS`, ranges where the effect is concealed,
+  not invisible: after calibration of the base model the normalised RMSE of a case is 1.3-6.6
+  times the 1 % noise, median 2.2, so that at most about half of it can be removed); a
+  *control* adds none;
 * the programs are a lab's, with random levels, rates and hold times, logged at a fixed time
   interval (:func:`lab_suite`): a stress-controlled oedometer with an unload-reload loop and
   three load holds, then either two plane-strain simple-shear tests at one normal stress and
@@ -41,21 +40,19 @@ from biomassfe.lab import programs
 from biomassfe.lab.output import run_program
 from biomassfe.lab.replay import replay
 from biomassfe.recordings import Recording
+from constitutive.extensions import REGISTRY
 
 from .fitting import path_columns
 
-#: hidden-mechanism strengths: parameter -> ("log"|"lin", low, high)
+#: hidden-mechanism strengths, mechanism -> parameter -> ("log"|"lin", low, high): those of
+#: every mechanism that declares some (:class:`constitutive.extensions.Mechanism`)
 STRENGTHS: dict[str, dict[str, tuple[str, float, float]]] = {
-    "creep": {"C_alpha": ("log", 0.008, 0.04), "t_ref": ("log", 5.0, 100.0)},
-    "cohesion": {"c_t": ("log", 600.0, 2500.0)},
-    "small_strain_stiffness": {"m_R": ("lin", 4.0, 8.0), "R": ("log", 2e-4, 1e-3)},
-    "rate_dependence": {"dphi": ("lin", 8.0, 20.0), "I_0": ("log", 1e-6, 5e-6)},
-    "particle_compliance": {"compliance_per_Pa": ("log", 5e-7, 2e-6)},
-}
+    m.name: dict(m.strengths) for m in REGISTRY if m.strengths}
+#: the mechanisms the benchmark hides, in registry order
 MECHANISMS = tuple(STRENGTHS)
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True)
 class Case:
     """One benchmark case: the truth, its noisy recordings and the true mismatch rows."""
 
@@ -104,8 +101,8 @@ def perturbed_base(start, rng) -> object:
 #: two normal stresses; the others (and the controls) get either suite at random
 SUITES = {"rate_dependence": ("rates",), "cohesion": ("stresses",)}
 #: generator profiles: ``lab`` (the default) records as a laboratory does (module docstring);
-#: ``classic`` is the earlier generator (noise on the measured columns only, a few hundred
-#: rows, one control per recording), kept to compare with earlier benchmarks
+#: ``classic`` records the measured columns only with noise, a few hundred rows, one control
+#: per recording: the cleaner and cheaper problem, the baseline for the lab profile
 PROFILES = ("lab", "classic")
 #: noise of a driven strain channel: this absolute deviation plus a share (this times the
 #: noise level) of its range (an LVDT reads strain far better than a load cell reads stress)

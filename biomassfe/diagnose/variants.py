@@ -25,8 +25,9 @@ physics):
     intergranular strain).
 
 All are explicit (evaluated at the start of each step), meet the plugin contract and reduce to
-the base when their strength is zero (``B``, ``c_0``, ``mu_v``) or one (``m``). The strength
-ranges of :data:`VARIANTS` give a calibrated-base misfit of the order of the main benchmark's
+the base when their strength is zero (``B``, ``c_0``, ``mu_v``) or one (``m``). Each class
+declares the verdict it stands for (``verdict``) and the strengths the benchmark draws it at
+(``draws``); the strength ranges give a calibrated-base misfit of the order of the main benchmark's
 (1.2-3 times the 1 % noise; the age creep is much stronger per unit ``B`` than the library's
 per unit ``C_alpha``, hence its smaller range).
 """
@@ -37,7 +38,7 @@ import math
 
 import numpy as np
 
-from constitutive.base import MaterialModel, State
+from constitutive.base import MaterialModel, State, Variable
 
 I3 = np.eye(3)
 
@@ -54,20 +55,23 @@ def _dev_norm(D):
 
 class _Wrapper(MaterialModel):
     variant = ""
+    #: the mechanism of the library whose physics this law writes differently
+    verdict = ""
+    #: the benchmark's strengths: parameter -> ("log" | "lin", low, high)
+    draws: dict[str, tuple[str, float, float]] = {}
 
     def __init__(self, base, **values):
         self.base = base
         self.params = base.params
         self.values = dict(values)
         self.name = f"{base.name}+{self.variant}"
-        self.last_unconverged = 0
 
     def own(self, n) -> dict:
         return {}
 
     def state_variables(self):
         out = dict(self.base.state_variables())
-        out.update({k: v.shape[1:] for k, v in self.own(1).items()})
+        out.update({k: Variable(v.shape[1:]) for k, v in self.own(1).items()})
         return out
 
     def initial_state(self, n, stress, void_ratio) -> State:
@@ -80,14 +84,15 @@ class _Wrapper(MaterialModel):
         return self.base.wave_speed(state)
 
     def _base(self, state, D, W, dt):
-        self.base.update(state, D, W, dt)
-        self.last_unconverged = int(getattr(self.base, "last_unconverged", 0))
+        return self.base.update(state, D, W, dt)
 
 
 class AgeCreep(_Wrapper):
     """Time-hardening creep along the stress direction (module docstring)."""
 
     variant = "age_creep"
+    verdict = "creep"
+    draws = {"B": ("log", 5e-4, 2e-3), "t_0": ("log", 5.0, 100.0)}
 
     def __init__(self, base, B=0.01, t_0=20.0):
         super().__init__(base, B=B, t_0=t_0)
@@ -98,8 +103,7 @@ class AgeCreep(_Wrapper):
 
     def update(self, state, D, W, dt):
         if self.B == 0.0:
-            self._base(state, D, W, dt)
-            return
+            return self._base(state, D, W, dt)
         s = state.stress
         ns = np.sqrt(np.einsum("nij,nij->n", s, s))
         # loading beyond the largest stress so far rejuvenates (smoothly: the age decays by a
@@ -112,16 +116,19 @@ class AgeCreep(_Wrapper):
         d = self.B / (1.0 + e0) * w * np.log((age + dt + self.t_0) / (age + self.t_0))
         direction = s / np.maximum(ns, 1e-300)[:, None, None]  # compression: tr < 0
         Dc = direction * (d / dt)[:, None, None]
-        self._base(state, D - Dc, W, dt)
+        result = self._base(state, D - Dc, W, dt)
         state.void_ratio[:] = (1.0 + e0) * np.exp(np.einsum("nii->n", D) * dt) - 1.0
         state.creep_age[:] = age + dt
         state.stress_norm[:] = np.maximum(state.stress_norm, ns)
+        return result
 
 
 class DecayingCohesion(_Wrapper):
     """A bonding pre-stress broken by shearing (module docstring)."""
 
     variant = "decaying_cohesion"
+    verdict = "cohesion"
+    draws = {"c_0": ("log", 300.0, 1200.0), "xi_0": ("log", 0.1, 0.5)}
 
     def __init__(self, base, c_0=1000.0, xi_0=0.05):
         super().__init__(base, c_0=c_0, xi_0=xi_0)
@@ -144,22 +151,24 @@ class DecayingCohesion(_Wrapper):
 
     def update(self, state, D, W, dt):
         if self.c_0 == 0.0:
-            self._base(state, D, W, dt)
-            return
+            return self._base(state, D, W, dt)
         xi = state.bond_strain.copy()
         c_old = self.c(xi)
         _, nd = _dev_norm(D)
         xi_new = xi + math.sqrt(2.0) * nd * dt
         state.stress[...] = state.stress - c_old[:, None, None] * I3
-        self._base(state, D, W, dt)
+        result = self._base(state, D, W, dt)
         state.stress[...] = state.stress + self.c(xi_new)[:, None, None] * I3
         state.bond_strain[:] = xi_new
+        return result
 
 
 class ViscousOverstress(_Wrapper):
     """A viscous shear stress growing with a small power of the shear rate (docstring)."""
 
     variant = "viscous_overstress"
+    verdict = "rate_dependence"
+    draws = {"mu_v": ("log", 0.04, 0.1), "k": ("lin", 0.2, 0.4)}
 
     def __init__(self, base, mu_v=0.05, k=0.1, gamma_ref=1e-3):
         super().__init__(base, mu_v=mu_v, k=k, gamma_ref=gamma_ref)
@@ -175,11 +184,11 @@ class ViscousOverstress(_Wrapper):
 
     def update(self, state, D, W, dt):
         if self.mu_v == 0.0:
-            self._base(state, D, W, dt)
+            result = self._base(state, D, W, dt)
             state.skeleton_stress[...] = state.stress
-            return
+            return result
         state.stress[...] = state.skeleton_stress
-        self._base(state, D, W, dt)
+        result = self._base(state, D, W, dt)
         sk = state.stress.copy()
         state.skeleton_stress[...] = sk
         dev, nd = _dev_norm(D)
@@ -188,12 +197,15 @@ class ViscousOverstress(_Wrapper):
             eta = np.where(gdot > 0, self.mu_v * _p(sk) * (gdot / self.g_ref) ** self.k
                            / gdot, 0.0)
         state.stress[...] = sk + (2.0 * eta)[:, None, None] * dev / math.sqrt(2.0)
+        return result
 
 
 class StiffnessDecay(_Wrapper):
     """A stiffness multiplier decaying with the strain path since the last reversal."""
 
     variant = "stiffness_decay"
+    verdict = "small_strain_stiffness"
+    draws = {"m": ("lin", 4.0, 8.0), "s_0": ("log", 3e-3, 1e-2)}
 
     def __init__(self, base, m=4.0, s_0=1e-3):
         super().__init__(base, m=m, s_0=s_0)
@@ -204,26 +216,21 @@ class StiffnessDecay(_Wrapper):
 
     def update(self, state, D, W, dt):
         if self.m == 1.0:
-            self._base(state, D, W, dt)
-            return
+            return self._base(state, D, W, dt)
         prev = state.last_D
         dot = np.einsum("nij,nij->n", D, prev)
         s = np.where(dot < 0.0, 0.0, state.path_since_reversal)
         f = 1.0 + (self.m - 1.0) * np.exp(-s / self.s_0)
         s0 = state.stress.copy()
-        self._base(state, D, W, dt)
+        result = self._base(state, D, W, dt)
         state.stress[...] = s0 + f[:, None, None] * (state.stress - s0)
         nD = np.sqrt(np.einsum("nij,nij->n", D, D))
         state.path_since_reversal[:] = s + nD * dt
         moving = nD > 0
         state.last_D[moving] = D[moving]
+        return result
 
 
 #: verdict name -> (variant class, strength draws: parameter -> ("log"|"lin", low, high))
-VARIANTS = {
-    "creep": (AgeCreep, {"B": ("log", 5e-4, 2e-3), "t_0": ("log", 5.0, 100.0)}),
-    "cohesion": (DecayingCohesion, {"c_0": ("log", 300.0, 1200.0), "xi_0": ("log", 0.1, 0.5)}),
-    "rate_dependence": (ViscousOverstress, {"mu_v": ("log", 0.04, 0.1), "k": ("lin", 0.2, 0.4)}),
-    "small_strain_stiffness": (StiffnessDecay, {"m": ("lin", 4.0, 8.0),
-                                                "s_0": ("log", 3e-3, 1e-2)}),
-}
+VARIANTS = {cls.verdict: (cls, cls.draws)
+            for cls in (AgeCreep, DecayingCohesion, ViscousOverstress, StiffnessDecay)}

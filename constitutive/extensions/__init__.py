@@ -27,9 +27,19 @@ mechanism                  physics (parameters; switch-off)                     
 =========================  =======================================================  ===========
 
 See each module's docstring for the equations.
+
+:data:`REGISTRY` declares every mechanism once, as a :class:`Mechanism`: its model class and
+what the diagnosis (``biomassfe.diagnose``) and its benchmark need to know of it: the forms it
+is screened in, the parameters a fit frees, the signatures of a mismatch that point to it and
+the strengths at which the benchmark hides it. The verdicts, the candidates' forms and free
+parameters, the signatures' hints, the benchmark's strengths and labels are all read from here
+(``docs/diagnosis.md``, "Adding a mechanism in one file").
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 from ..base import MaterialModel
 from .cohesion import Cohesion
@@ -40,17 +50,103 @@ from .rate_dependence import RateDependence
 from .small_strain_stiffness import SmallStrainStiffness
 from .wall_friction import WallFriction
 
+
+@dataclass(frozen=True, kw_only=True)
+class Form:
+    """A discrete shape of a mechanism, screened and refitted as a candidate of its own.
+
+    ``fixed``: values of parameters that are not fitted and make this shape; ``free``: the
+    parameters a fit frees in this shape (None: the mechanism's :attr:`Mechanism.free`).
+    """
+
+    label: str = ""
+    fixed: Mapping[str, float] = field(default_factory=dict)
+    free: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class Mechanism:
+    """One mechanism: its model class and what the diagnosis and its benchmark know of it.
+
+    ``forms``: the shapes screened as separate candidates (one unlabelled by default).
+    ``free``: the parameters a fit frees (None: the first two fittable ones, strength then
+    scale; the others keep their defaults, as they shape rather than size the effect and are
+    rarely identifiable from element tests). ``hints``: the signature features of a mismatch
+    that point to this mechanism (``biomassfe.diagnose.signatures``). ``strengths``: where the
+    benchmark hides it, parameter -> ("log" | "lin", low, high): ranges where the effect is
+    concealed by a calibration of the base model, not invisible (empty: the benchmark does not
+    hide it). ``label``: its short name in the benchmark's tables (default: the name).
+    """
+
+    model: type
+    forms: tuple[Form, ...] = (Form(),)
+    free: tuple[str, ...] | None = None
+    hints: tuple[str, ...] = ()
+    strengths: Mapping[str, tuple[str, float, float]] = field(default_factory=dict)
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        return str(self.model.mechanism)
+
+    @property
+    def short(self) -> str:
+        return self.label or self.name
+
+
+#: every mechanism, in the order the diagnosis screens them and the benchmark lists them
+REGISTRY: tuple[Mechanism, ...] = (
+    Mechanism(
+        model=Creep,
+        # the creep direction decides whether an oedometric hold relaxes the radial stress,
+        # which a recording of it shows directly; as a free third parameter it makes the fits
+        # too slow for the diagnosis's time budget
+        forms=(Form(label="along proportional straining", fixed={"omega": 0.0}),
+               Form(label="along the stress", fixed={"omega": 1.0})),
+        hints=("creep in holds",),
+        strengths={"C_alpha": ("log", 0.008, 0.04), "t_ref": ("log", 5.0, 100.0)}),
+    Mechanism(
+        model=Cohesion,
+        hints=("low-stress strength",),
+        strengths={"c_t": ("log", 600.0, 2500.0)}),
+    Mechanism(
+        model=SmallStrainStiffness,
+        # the stiffness after a reversal is either the intergranular strain's (elastic right
+        # after the reversal, back to the base after a strain of a few R) or a degradation
+        # curve (the whole response, inelastic part included, m_R times stiffer at the
+        # reversal, falling with the strain since it), whose shape is fixed: it has no chi
+        forms=(Form(label="as intergranular strain", fixed={"law": 0.0}),
+               Form(label="as a degradation curve", fixed={"law": 1.0}, free=("m_R", "R"))),
+        # the sharpness chi of the intergranular-strain transition decides how quickly the
+        # stiffness after a reversal decays (gradually in a soft granulate, late and suddenly
+        # in Niemunis & Herle's sands)
+        free=("m_R", "R", "chi"),
+        hints=("soft unloading",),
+        strengths={"m_R": ("lin", 4.0, 8.0), "R": ("log", 2e-4, 1e-3)},
+        label="small_strain"),
+    Mechanism(
+        model=RateDependence,
+        hints=("rate effect",),
+        strengths={"dphi": ("lin", 8.0, 20.0), "I_0": ("log", 1e-6, 5e-6)},
+        label="rate"),
+    Mechanism(
+        model=ParticleCompliance,
+        hints=("early peak",),
+        strengths={"compliance_per_Pa": ("log", 5e-7, 2e-6)},
+        label="particle"),
+    Mechanism(model=WallFriction),
+)
+
 #: mechanism name -> class (``.Parameters``, ``.applies_to``, ``.description``, ``.implemented``)
-MECHANISMS: dict[str, type] = {
-    cls.mechanism: cls
-    for cls in (Creep, Cohesion, SmallStrainStiffness, RateDependence, ParticleCompliance,
-                WallFriction)
-}
+MECHANISMS: dict[str, type] = {m.name: m.model for m in REGISTRY}
+#: mechanism name -> its declaration
+DECLARED: dict[str, Mechanism] = {m.name: m for m in REGISTRY}
 
 
-def _mechanism(name: str) -> type:
+def declared(name: str) -> Mechanism:
+    """The declaration of mechanism ``name``."""
     try:
-        return MECHANISMS[name]
+        return DECLARED[name]
     except KeyError:
         raise KeyError(f"unknown mechanism {name!r}; available: {sorted(MECHANISMS)}") from None
 
@@ -67,7 +163,7 @@ def mechanism_parameters(name: str) -> dict[str, dict]:
     range worth searching (positive where ``log``: the switch-off 0 is reached by leaving the
     mechanism out).
     """
-    return describe_parameters(_mechanism(name).Parameters)
+    return describe_parameters(declared(name).model.Parameters)
 
 
 def extend(base_model: MaterialModel, name: str, **values) -> MaterialModel:
@@ -79,7 +175,8 @@ def extend(base_model: MaterialModel, name: str, **values) -> MaterialModel:
     :class:`~constitutive.ParameterError` naming the field; a mechanism that needs a hypoplastic
     base raises ``TypeError`` for another; ``wall_friction`` raises ``NotImplementedError``.
     """
-    return _mechanism(name)(base_model, **values)
+    return declared(name).model(base_model, **values)
 
 
-__all__ = ["MECHANISMS", "ExtendedModel", "extend", "mechanism_parameters"]
+__all__ = ["DECLARED", "MECHANISMS", "REGISTRY", "ExtendedModel", "Form", "Mechanism",
+           "declared", "extend", "mechanism_parameters"]

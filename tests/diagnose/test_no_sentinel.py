@@ -18,9 +18,10 @@ from pathlib import Path
 import pytest
 
 import constitutive
-from biomassfe.calibration.fit import PENALTY
-from biomassfe.diagnose import pipeline
-from biomassfe.diagnose.pipeline import Settings, diagnose
+from biomassfe.calibration.core import PENALTY
+from biomassfe.diagnose import decision
+from biomassfe.diagnose.pipeline import diagnose
+from biomassfe.diagnose.problem import Settings
 from biomassfe.diagnose.report import write_report
 from biomassfe.lab import replay as lab_replay
 from biomassfe.recordings import read_recording, write_recording
@@ -63,7 +64,7 @@ def _run(path, **kw):
 def test_unpatched_case_accepts_cohesion(path):
     d = _run(path)
     assert d.verdict == "cohesion", d.summary
-    assert d.accepted.heldout["gain"] > 0.25 and d.accepted.failed is None
+    assert d.accepted.heldout.gain > 0.25 and d.accepted.failed is None
 
 
 def test_candidate_whose_replays_fail_is_failed_and_never_accepted(path, tmp_path, monkeypatch,
@@ -88,22 +89,22 @@ def test_candidate_whose_replays_fail_is_failed_and_never_accepted(path, tmp_pat
 
 def test_heldout_fold_with_a_failed_replay_is_failed(path, monkeypatch, json_numbers):
     inside = {"on": False}
-    real_heldout = pipeline._heldout
+    real_validate = decision.validate
 
-    def heldout(*a, **kw):
+    def validate(*a, **kw):
         inside["on"] = True
         try:
-            return real_heldout(*a, **kw)
+            return real_validate(*a, **kw)
         finally:
             inside["on"] = False
 
-    monkeypatch.setattr(pipeline, "_heldout", heldout)
+    monkeypatch.setattr(decision, "validate", validate)
     _cohesion_fails(monkeypatch, when=lambda: inside["on"])
     d = _run(path)
     c = next(c for c in d.candidates if c.name == "cohesion")
     assert c.refitted and c.heldout is not None
-    assert c.heldout["gain"] is None and "singular Jacobian" in c.heldout["failed"]
-    assert any("failed" in f for f in c.heldout["folds"])
+    assert c.heldout.gain is None and "singular Jacobian" in c.heldout.failed
+    assert any(f.failed is not None for f in c.heldout.folds)
     assert c.failed.startswith("held-out check") and not c.accepted
     assert d.accepted is None and d.verdict == "unexplained", d.summary
     js = json.loads(json.dumps(d.as_dict()))

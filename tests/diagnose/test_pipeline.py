@@ -19,8 +19,10 @@ import math
 
 import pytest
 
-from biomassfe.diagnose.pipeline import VERDICTS, Settings, diagnose, verdict_text
-from biomassfe.diagnose.report import write_report
+from biomassfe.diagnose.heldout import Heldout
+from biomassfe.diagnose.pipeline import VERDICTS, diagnose
+from biomassfe.diagnose.problem import Settings
+from biomassfe.diagnose.report import verdict_text, write_report
 from biomassfe.recordings import read_recording, write_recording
 
 
@@ -57,7 +59,7 @@ def test_concealed_creep_is_found(creep_case):
     assert d.verdict == "creep", d.summary
     c = d.accepted
     assert c.delta_bic <= -10.0
-    assert c.heldout["gain"] > 0.0
+    assert c.heldout.gain > 0.0
     # (the creep extension replays its own truth only to 0.8 % of the range: its response to
     # stress-controlled loading depends on the driver step, so the floor is above the noise)
     assert d.rmse_after < 0.8 * d.rmse_before
@@ -75,10 +77,13 @@ def test_unexplained_verdict_says_why_its_best_candidate_was_refused(creep_case)
                             rmse_gain=0.04)
     u = dataclasses.replace(d, verdict="unexplained", accepted=None, candidates=[c])
     assert "removes only 4 % of the RMSE beyond noise" in verdict_text(u)
-    c.local_gain = 0.12
+    c = dataclasses.replace(c, local_gain=0.12)
+    u = dataclasses.replace(u, candidates=[c])
     assert "removes only 12 % of the misfit beyond noise where the mismatch lives" in (
         verdict_text(u))
-    c.heldout = {"gain": -0.08, "kind": "time halves"}
+    c = dataclasses.replace(c, heldout=Heldout(kind="time halves", gain=-0.08, folds=(),
+                                               ssr_reduction=0.0))
+    u = dataclasses.replace(u, candidates=[c])
     text = verdict_text(u)
     assert "removes only -8 % of the misfit beyond noise on held-out data" in text
     assert f"reaches delta BIC = {c.delta_bic:.0f}" in text and "Verdict: unexplained" in text
@@ -145,12 +150,7 @@ def test_cli_help_states_the_default_time_budget():
     import argparse
 
     from biomassfe.diagnose.cli import register
-    from biomassfe.diagnose.pipeline import (
-        BUDGET_MIN_S,
-        BUDGET_PER_1000_ROWS_S,
-        Settings,
-        time_budget,
-    )
+    from biomassfe.diagnose.problem import BUDGET_MIN_S, BUDGET_PER_1000_ROWS_S, time_budget
 
     ap = argparse.ArgumentParser()
     register(ap.add_subparsers())
@@ -172,40 +172,49 @@ def test_cli_help_states_the_default_time_budget():
 def test_a_spent_time_budget_still_tries_the_next_candidate(monkeypatch):
     # where the best-screened candidate fails its held-out check, the next one with a
     # screening delta BIC below the threshold is refitted even once the wall-clock budget is
-    # spent: otherwise the verdict would depend on how fast the machine is (a cohesion case of
-    # the lab benchmark came out `unexplained` two cases at a time and `cohesion` alone)
-    from biomassfe.diagnose import pipeline as pl
+    # spent: otherwise the verdict would depend on how fast the machine is
+    from biomassfe.diagnose import decision as dc
+    from biomassfe.diagnose.problem import Clock, Problem
+    from biomassfe.diagnose.refitting import Refit
+    from biomassfe.diagnose.screening import Screen
+    from constitutive.extensions import Form
 
     refitted = []
 
-    def fake_refit(c, *args, **kwargs):
-        refitted.append(c.name)
-        c.refitted, c.delta_bic, c.rmse, c.seconds_per_evaluation = True, -500.0, 0.01, 1.0
+    def fake_refit(problem, s, k):
+        refitted.append(s.name)
+        return Refit(screen=s, base_values={}, values={}, delta_bic=-500.0, rmse=0.01,
+                     n_eff=10.0, full_blocks=None, failed=None, evaluations=1,
+                     seconds_per_evaluation=1.0)
 
-    def fake_heldout(c, *args, **kwargs):
-        return {"kind": "time halves", "gain": 0.9 if c.name == "cohesion" else -0.2,
-                "failed": None}
+    def fake_validate(problem, r):
+        return Heldout(kind="time halves", gain=0.9 if r.name == "cohesion" else -0.2,
+                       folds=(), ssr_reduction=0.0)
 
-    monkeypatch.setattr(pl, "_refit", fake_refit)
-    monkeypatch.setattr(pl, "_heldout", fake_heldout)
-    monkeypatch.setattr(pl, "_rmse_gain", lambda *a, **k: 0.9)
-    monkeypatch.setattr(pl, "_local_gain", lambda *a, **k: 0.9)
-    monkeypatch.setattr(pl, "_stderr", lambda *a, **k: ({}, None))
+    monkeypatch.setattr(dc, "refit", fake_refit)
+    monkeypatch.setattr(dc, "validate", fake_validate)
+    monkeypatch.setattr(dc, "rmse_gain", lambda *a, **k: 0.9)
+    monkeypatch.setattr(dc, "local_gain", lambda *a, **k: 0.9)
+    monkeypatch.setattr(dc, "standard_errors", lambda *a, **k: ({}, None))
 
-    def cands():
-        return [pl.Candidate("small_strain_stiffness", "", [], {}, screen_delta_bic=-185.0),
-                pl.Candidate("cohesion", "", [], {}, screen_delta_bic=-13.0),
-                pl.Candidate("creep", "", [], {}, screen_delta_bic=+10.0)]
+    def screen(name, dbic):
+        return Screen(name=name, form=Form(), description="", params=(), switch_off={},
+                      defaults={}, values={}, base={}, delta_bic=dbic, rmse=0.01, failed=None,
+                      evaluations=0, seconds_per_evaluation=1.0)
 
-    spent = Settings(time_budget_s=0.0)
-    got = pl._refit_and_decide(cands(), "hypoplastic", None, {}, [], None, None, None, spent,
-                               lambda s: None, {}, 0.0, {})
+    def screens():
+        return [screen("small_strain_stiffness", -185.0), screen("cohesion", -13.0),
+                screen("creep", +10.0)]
+
+    spent = Problem(model="hypoplastic", start=None, evaluator=None, base_params=(),
+                    start_values={}, base_values={}, base_fit=None, base_full=(), noise=None,
+                    settings=Settings(time_budget_s=0.0), clock=Clock(start=0.0, budget_s=0.0))
+    got = dc.decide(spent, screens())
     assert refitted == ["small_strain_stiffness", "cohesion"]
-    assert got is not None and got.name == "cohesion"
+    assert got.accepted is not None and got.accepted.name == "cohesion"
     # a candidate that screens above the threshold is never refitted for this reason
     refitted.clear()
-    c = cands()
-    c[1].screen_delta_bic = -5.0
-    assert pl._refit_and_decide(c, "hypoplastic", None, {}, [], None, None, None, spent,
-                                lambda s: None, {}, 0.0, {}) is None
+    s = screens()
+    s[1] = screen("cohesion", -5.0)
+    assert dc.decide(spent, s).accepted is None
     assert refitted == ["small_strain_stiffness"]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 import constitutive
-from biomassfe.diagnose.fitting import column_ranges
+from biomassfe.calibration.core import column_ranges
 from biomassfe.diagnose.signatures import signatures
 from biomassfe.lab import programs
 from biomassfe.lab.output import run_program
@@ -42,9 +42,9 @@ def test_early_peak_points_to_particle_compliance():
     sim.columns["deviator_stress_Pa"] = _peaked(x, 0.025)
     names = ["deviator_stress_Pa", "volumetric_strain"]
     sig = signatures([rec], _blocks(rec, sim, names), [names], [[0.001, 0.001]], ["t.csv"])
-    peak = [g for g in sig if g["feature"] == "early peak"]
-    assert len(peak) == 1 and peak[0]["hint"] == "particle_compliance"
-    assert abs(peak[0]["recorded"] - 0.06) < 0.005 and abs(peak[0]["model"] - 0.025) < 0.005
+    peak = [g for g in sig if g.feature == "early peak"]
+    assert len(peak) == 1 and peak[0].hint == "particle_compliance"
+    assert abs(peak[0].recorded - 0.06) < 0.005 and abs(peak[0].model - 0.025) < 0.005
 
 
 def _oedometer(model):
@@ -60,9 +60,9 @@ def test_creep_in_holds():
     sim = _oedometer(BASE)
     names = ["void_ratio", "radial_stress_Pa"]
     sig = signatures([rec], _blocks(rec, sim, names), [names], [[0.001, 0.001]], ["o.csv"])
-    holds = [g for g in sig if g["feature"] == "creep in holds"]
-    assert len(holds) == 2 and all(g["hint"] == "creep" for g in holds)
-    assert all(g["recorded"] < 0 for g in holds)  # the void ratio falls in every hold
+    holds = [g for g in sig if g.feature == "creep in holds"]
+    assert len(holds) == 2 and all(g.hint == "creep" for g in holds)
+    assert all(g.recorded < 0 for g in holds)  # the void ratio falls in every hold
 
 
 def test_soft_unloading_points_to_small_strain_stiffness():
@@ -72,10 +72,10 @@ def test_soft_unloading_points_to_small_strain_stiffness():
     sim = _oedometer(BASE)
     names = ["void_ratio", "radial_stress_Pa"]
     sig = signatures([rec], _blocks(rec, sim, names), [names], [[0.0005, 0.0005]], ["o.csv"])
-    soft = [g for g in sig if g["feature"] == "soft unloading"]
-    assert soft and soft[0]["hint"] == "small_strain_stiffness"
+    soft = [g for g in sig if g.feature == "soft unloading"]
+    assert soft and soft[0].hint == "small_strain_stiffness"
     # the model swells more on unloading than the recording
-    assert abs(soft[0]["model"]) > 1.5 * abs(soft[0]["recorded"])
+    assert abs(soft[0].model) > 1.5 * abs(soft[0].recorded)
 
 
 def test_no_signature_without_mismatch():
