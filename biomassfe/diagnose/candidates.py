@@ -4,7 +4,8 @@ A mechanism (creep, cohesion, small-strain stiffness, rate dependence, particle 
 wall friction) is a plugin that wraps a base model (``extend(base, name, **values)``) and
 declares its extra parameters with bounds, scaling and the value at which it switches off
 (``mechanism_parameters(name)``). The diagnosis screens the mechanisms whose ``applies_to``
-covers at least one of the recorded tests.
+covers at least one of the recorded tests, in the forms and with the free parameters their
+declarations name (:data:`constitutive.extensions.REGISTRY`).
 """
 
 from __future__ import annotations

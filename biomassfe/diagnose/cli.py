@@ -90,8 +90,8 @@ def register(subparsers) -> None:
     b.add_argument("--profile", choices=("lab", "classic"), default="lab",
                    help="how the recordings are made: 'lab' (default: noise on every channel, "
                         "the driven ones too, staged programs from zero load, 1,000-2,300 rows"
-                        " per recording, four recordings) or 'classic' (the earlier generator:"
-                        " noise on the measured columns only, a few hundred rows, three)")
+                        " per recording, four recordings) or 'classic' (noise on the measured"
+                        " columns only, a few hundred rows, three recordings)")
     b.set_defaults(func=run_benchmark)
 
 

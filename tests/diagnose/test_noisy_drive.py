@@ -158,8 +158,8 @@ def test_fitting_rows_are_not_picked_by_the_noise(case):
 
 def test_recordings_replayed_whole_are_compared_at_more_rows(case):
     # their replay is the cost, not the rows it is compared at: a calibration compared at 60
-    # rows of a 2,000-row shear left a structured void-ratio misfit (a control came out
-    # `unexplained`); at 150 rows it did not
+    # rows of a 2,000-row shear can leave a structured void-ratio misfit that makes a control
+    # `unexplained`; at 150 rows it does not
     from biomassfe.diagnose.fitting import Evaluator
 
     c, _ = case
