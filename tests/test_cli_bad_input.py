@@ -159,11 +159,11 @@ def test_bad_parameters_are_refused(files, tmp_path, capsys, command, extra, exp
 def test_a_parameter_file_is_accepted_by_every_command(files, tmp_path, capsys, command):
     """The resolver shared by the commands takes a complete [[set]] file (a fitted.toml)."""
     from biomassfe.calibration.cli import load_start
-    from biomassfe.diagnose.fitting import base_start
+    from biomassfe.calibration.core import resolve_start
 
     params, info = load_start("hypoplastic", str(files / "full.toml"))
     assert params.h_s == 4e9 and info["name"] == "mine"
-    assert base_start("hypoplastic", str(files / "full.toml")).e_i0 == 1.212
+    assert resolve_start("hypoplastic", str(files / "full.toml")).e_i0 == 1.212
     out = tmp_path / "out"
     if command == "element":
         rc, so, se = run_cli(ELEMENT + ["--params", files / "full.toml", "--out", out], capsys)

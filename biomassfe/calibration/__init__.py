@@ -25,12 +25,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .core import PENALTY, default_bounds
 from .fit import (
-    PENALTY,
     FitResult,
     ScalarFit,
     compare,
-    default_bounds,
     default_columns,
     fit_beta_oedometer,
     fit_parameters,

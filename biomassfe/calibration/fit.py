@@ -13,11 +13,13 @@ i.e. the root-mean-square error of each compared column divided by that column's
 row of recording r, column c scaled by ``1/(range_rc sqrt(N_r C_r R))``, so that the cost is the
 mean of the squared per-column RMSEs) with :func:`scipy.optimize.least_squares`.
 
-Parameters are fitted in transformed variables — ``ln`` for scale parameters such as ``h_s``
-(which ranges over decades), the value divided by its start value otherwise — inside bounds
-(the model's ``Parameters`` field bounds, tightened to a physically sensible window around the
-start). A simulation that fails (invalid parameter combination, non-finite stress, an error in
-the lab) gives the optimiser a large finite residual (:data:`PENALTY`), so it backs off instead of
+Parameters are fitted in transformed variables
+(:class:`~biomassfe.calibration.core.StartScaled`): ``ln`` for scale parameters such as ``h_s``
+(which ranges over decades), the value divided by its start value otherwise, inside bounds
+(:func:`~biomassfe.calibration.core.default_bounds`: the model's ``Parameters`` field bounds,
+tightened to a physically sensible window around the start). A simulation that fails (invalid
+parameter combination, non-finite stress, an error in the lab) gives the optimiser a large
+finite residual (:data:`~biomassfe.calibration.core.PENALTY`), so it backs off instead of
 crashing. That residual is the optimiser's alone: no reported RMSE is built on a failed replay.
 Where one fails, the RMSE is None and the result says which recording failed and why (the
 lab's message names the file, row, time and cause).
@@ -40,23 +42,35 @@ from scipy import optimize
 
 import constitutive
 
+from .core import (
+    PENALTY,
+    StartScaled,
+    block_rmse,
+    column_ranges,
+    column_rms,
+    covariance,
+    default_bounds,
+    field_meta,
+    log_scaled,
+    residual_block,
+    resolve_start,
+)
+
 __all__ = [
     "FitResult",
-    "PENALTY",
+    "ScalarFit",
     "compare",
-    "default_bounds",
     "default_columns",
+    "failure_reason",
     "fit_beta_oedometer",
     "fit_parameters",
+    "fit_scalar",
+    "fitting_rows",
     "rmse",
+    "scalar_search",
     "simulate",
     "subsample",
 ]
-
-#: normalised residual the optimisers (this module's and :mod:`biomassfe.diagnose.fitting`'s)
-#: give every compared value of a failed simulation (10 column ranges), so that they back off;
-#: never reported: a misfit of a failed replay is None, with the reason beside it
-PENALTY = 10.0
 
 # response columns worth comparing, per (test, driven quantity); the driven column and the
 # kinematically redundant ones are left out (e.g. void_ratio follows volumetric_strain)
@@ -69,19 +83,6 @@ _RESPONSES = {
     ("isotropic", "volumetric_strain"): (("mean_stress_Pa",),),
     ("simple_shear", "shear_strain"): (("shear_stress_Pa",), ("void_ratio",)),
     ("simple_shear", "shear_stress"): (("shear_strain",), ("void_ratio",)),
-}
-
-# sensible fitting windows for the Gudehus-Bauer parameters, as (low, high) factors of the start
-# value or absolute limits; applied inside the Parameters field bounds
-_WINDOWS = {
-    "phi_c": ("abs", 15.0, 65.0),
-    "h_s": ("rel", 1e-2, 1e2),
-    "n": ("abs", 0.05, 0.9),
-    "e_d0": ("rel", 0.6, 1.4),
-    "e_c0": ("rel", 0.7, 1.3),
-    "e_i0": ("rel", 0.7, 1.5),
-    "alpha": ("abs", 0.01, 1.5),
-    "beta": ("abs", 0.05, 6.0),
 }
 
 
@@ -164,19 +165,9 @@ def subsample(rec, max_rows: int | None):
                     path=rec.path)
 
 
-def _ranges(rec, cols: Sequence[str]) -> np.ndarray:
-    r = np.array([float(np.ptp(rec.columns[c])) for c in cols])
-    # a flat column compares against its magnitude (or 1) instead of dividing by zero
-    flat = r <= 0
-    if flat.any():
-        mags = np.array([float(np.abs(rec.columns[c]).max()) for c in cols])
-        r[flat] = np.where(mags[flat] > 0, mags[flat], 1.0)
-    return r
-
-
 def compare(sim, rec, columns: Sequence[str], ranges: np.ndarray | None = None) -> np.ndarray:
     """Per-column normalised RMSE (``rms(sim - rec) / range(rec)``) of ``sim`` against ``rec``."""
-    ranges = _ranges(rec, columns) if ranges is None else ranges
+    ranges = column_ranges(rec, columns) if ranges is None else ranges
     out = np.empty(len(columns))
     for k, c in enumerate(columns):
         d = np.asarray(sim.columns[c], dtype=float) - np.asarray(rec.columns[c], dtype=float)
@@ -264,75 +255,7 @@ def _columns_for(recordings, columns) -> list[list[str]]:
             for c, r in zip(columns, recordings, strict=True)]
 
 
-# -- parameters and their transforms ---------------------------------------------------------
-def _field_meta(cls) -> dict[str, dict]:
-    return {f.name: dict(f.metadata) for f in dataclasses.fields(cls)}
-
-
-def default_bounds(model_name: str, start, free: Sequence[str]) -> dict[str, tuple[float, float]]:
-    """Fitting bounds: the ``Parameters`` field bounds tightened to a window around ``start``.
-
-    Gudehus-Bauer parameters use the windows of ``_WINDOWS`` (e.g. ``phi_c`` 15-65 deg,
-    ``h_s`` start/100 to start*100, ``e_c0`` +-30 %); other bounded fields use start/10 to
-    start*10 for positive parameters, and their field bounds otherwise. Open field bounds are
-    moved inside by a relative 1e-6.
-    """
-    cls = constitutive.model_class(model_name).Parameters
-    field_bounds = constitutive.parameter_bounds(cls)
-    out = {}
-    for name in free:
-        if name not in field_bounds:
-            raise ValueError(f"{name!r} is not a bounded (fittable) parameter of {model_name}; "
-                             f"fittable: {sorted(field_bounds)}")
-        lo, hi = field_bounds[name]
-        v = float(getattr(start, name))
-        win = _WINDOWS.get(name)
-        if win is not None:
-            kind, a, b = win
-            wlo, whi = (a * v, b * v) if kind == "rel" else (a, b)
-        elif v > 0:
-            wlo, whi = v / 10.0, v * 10.0
-        else:
-            wlo, whi = (-10.0 * max(abs(v), 1.0), 10.0 * max(abs(v), 1.0))
-        lo_f = -math.inf if lo is None else lo + 1e-6 * max(abs(lo), 1e-12)
-        hi_f = math.inf if hi is None else hi - 1e-6 * max(abs(hi), 1e-12)
-        blo, bhi = max(wlo, lo_f), min(whi, hi_f)
-        blo, bhi = min(blo, v), max(bhi, v)  # the start is always admissible
-        out[name] = (float(blo), float(bhi))
-    return out
-
-
-class _Transform:
-    """Maps parameter values to optimisation variables of order 1 and back.
-
-    Scale parameters (unit Pa, or positive bounds spanning over a factor 50) use
-    ``u = 1 + ln(v / v0)``; the others ``u = v / s`` with ``s = |v0|`` (1 if ``v0 = 0``).
-    Both make scipy's relative finite-difference step a relative change of the parameter.
-    """
-
-    def __init__(self, names, start_values, bounds, log_names):
-        self.names = list(names)
-        self.v0 = np.array([start_values[n] for n in names], dtype=float)
-        self.log = np.array([n in log_names for n in names])
-        self.scale = np.where(self.v0 != 0, np.abs(self.v0), 1.0)
-        lo = np.array([bounds[n][0] for n in names], dtype=float)
-        hi = np.array([bounds[n][1] for n in names], dtype=float)
-        self.lo, self.hi = self.to_u(lo), self.to_u(hi)
-
-    def to_u(self, v):
-        v = np.asarray(v, dtype=float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(self.log, 1.0 + np.log(v / self.v0), v / self.scale)
-
-    def to_v(self, u):
-        u = np.asarray(u, dtype=float)
-        return np.where(self.log, self.v0 * np.exp(u - 1.0), u * self.scale)
-
-    def dv_du(self, u):
-        return np.where(self.log, self.to_v(u), self.scale)
-
-
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class FitResult:
     """Outcome of :func:`fit_parameters` (values SI, angles in degrees).
 
@@ -423,28 +346,9 @@ class FitResult:
         }
 
 
-def _resolve_start(model_name: str, start_params):
-    cls = constitutive.model_class(model_name).Parameters
-    if start_params is None:
-        return cls()
-    if isinstance(start_params, str):
-        return constitutive.load_parameters(start_params, model=model_name)
-    if isinstance(start_params, Mapping):
-        return cls(**start_params)
-    if isinstance(start_params, cls):
-        return start_params
-    raise TypeError(f"start_params: a set name, a mapping or {cls.__name__}, got "
-                    f"{type(start_params).__name__}")
-
-
 def _log_names(model_name: str, free: Sequence[str], bounds) -> set[str]:
-    meta = _field_meta(constitutive.model_class(model_name).Parameters)
-    out = set()
-    for n in free:
-        lo, hi = bounds[n]
-        if meta.get(n, {}).get("unit") == "Pa" or (lo > 0 and hi / lo > 50.0):
-            out.add(n)
-    return out
+    meta = field_meta(model_name)
+    return {n for n in free if log_scaled(meta.get(n, {}).get("unit", ""), *bounds[n])}
 
 
 def fit_parameters(
@@ -510,7 +414,7 @@ def fit_parameters(
     recordings = [_lab().without_seating(r) for r in recordings]
     if not recordings:
         raise ValueError("no recordings to fit")
-    start = _resolve_start(model_name, start_params)
+    start = resolve_start(model_name, start_params)
     ties = dict(ties or {})
     for dep, lead in ties.items():
         if dep in free:
@@ -530,7 +434,7 @@ def fit_parameters(
     for n, (lo, hi) in bnd.items():
         if not lo <= start_values[n] <= hi:
             raise ValueError(f"start value {n} = {start_values[n]} outside bounds ({lo}, {hi})")
-    tr = _Transform(free, start_values, bnd, _log_names(model_name, free, bnd))
+    tr = StartScaled(free, start_values, bnd, _log_names(model_name, free, bnd))
 
     cols = _columns_for(recordings, columns)
     w = np.ones(len(recordings)) if weights is None else np.asarray(weights, dtype=float)
@@ -538,7 +442,7 @@ def fit_parameters(
         raise ValueError("weights: one non-negative number per recording")
     fit_recs = [fitting_rows(r, max_rows) for r in recordings]
     # ranges of the full data, so that subsampling does not change the normalisation
-    ranges = [_ranges(r, c) for r, c in zip(recordings, cols, strict=True)]
+    ranges = [column_ranges(r, c) for r, c in zip(recordings, cols, strict=True)]
     nrows = [r.n for r in fit_recs]
     R = len(recordings)
     # row scaling: sum of squares = mean over (r, c) of RMSE_rc^2 (weighted)
@@ -563,9 +467,8 @@ def fit_parameters(
         return _blocks_on(model, recs, cols, ranges)
 
     def blocks_rmse(blocks, recs):
-        per = [None if b is None else float(np.mean(np.sqrt(np.mean(
-            b.reshape(len(c), rec.n) ** 2, axis=1))))
-            for b, rec, c in zip(blocks, recs, cols, strict=True)]
+        per = [None if b is None else block_rmse(b.reshape(len(c), rec.n))
+               for b, rec, c in zip(blocks, recs, cols, strict=True)]
         return per, _mean_or_none(per)
 
     failed_at: dict[bytes, str] = {}  # optimiser points whose replays failed, and why
@@ -652,14 +555,10 @@ def fit_parameters(
 
     # standard errors from the Jacobian at the optimum (transformed variables, then mapped)
     J = np.asarray(best.jac, dtype=float)
-    m_res, p = J.shape
-    ssr = float(np.sum(best.fun ** 2))
-    s2 = ssr / max(m_res - p, 1)
-    JTJ = J.T @ J
+    p = J.shape[1]
     try:
-        cov_u = s2 * np.linalg.inv(JTJ)
-        if not np.all(np.isfinite(cov_u)) or np.linalg.cond(JTJ) > 1e14:
-            raise np.linalg.LinAlgError
+        cov_u = covariance(J, float(np.sum(best.fun ** 2)))
+        # the covariance in parameter units gives both the errors and the correlations
         dv = tr.dv_du(best.x)
         cov_v = cov_u * np.outer(dv, dv)
         sd = np.sqrt(np.maximum(np.diag(cov_v), 0.0))
@@ -679,8 +578,7 @@ def fit_parameters(
     per_start, tot_start = blocks_rmse(blocks_start, eval_recs)
 
     def by_column(blocks):
-        return [None if b is None else np.sqrt(np.mean(b.reshape(len(c), r.n) ** 2,
-                                                       axis=1)).tolist()
+        return [None if b is None else column_rms(b.reshape(len(c), r.n)).tolist()
                 for b, r, c in zip(blocks, eval_recs, cols, strict=True)]
 
     return FitResult(
@@ -715,14 +613,12 @@ def _blocks_on(model, recs, cols, ranges) -> tuple[list, list]:
         if why[-1] is not None:
             blocks.append(None)
             continue
-        blocks.append(np.concatenate([(np.asarray(sim.columns[name], dtype=float)
-                                       - np.asarray(rec.columns[name], dtype=float)) / rg[k]
-                                      for k, name in enumerate(c)]))
+        blocks.append(residual_block(sim, rec, c, rg).ravel())
     return blocks, why
 
 
 # -- step 4 of the thesis workflow: beta from oedometric density evolution -------------------
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ScalarFit:
     """A one-parameter fit: the value, its RMSE, and the scanned curve (value, RMSE).
 
@@ -789,7 +685,7 @@ def fit_scalar(model_name: str, recordings: Sequence, start_params, name: str,
     method" over a suite of values (sec. 2.3.3); the scan reproduces that, and
     :func:`scipy.optimize.minimize_scalar` (bounded) refines around the best scanned value.
     """
-    start = _resolve_start(model_name, start_params)
+    start = resolve_start(model_name, start_params)
     cls = constitutive.model_class(model_name)
     recs = [fitting_rows(_lab().without_seating(r), max_rows) for r in recordings]
     cols = _columns_for(recs, columns)

@@ -29,7 +29,8 @@ from scipy import optimize
 
 import constitutive
 
-from .fit import ScalarFit, _resolve_start, scalar_search
+from .core import resolve_start
+from .fit import ScalarFit, scalar_search
 from .lode import lode_angle
 
 __all__ = [
@@ -203,7 +204,7 @@ def phi_c_from_ring_shear_simulation(phi_rs: float, params="pine-as-ground",
     ``(3p/h_s)^n`` ~ 0.5. The thesis's numbers are reproduced by Eq. 2.6 with the opposite sign
     of the Lode angle (:mod:`.lode`), not by this simulation.
     """
-    start = _resolve_start(model_name, params)
+    start = resolve_start(model_name, params)
     cls = constitutive.model_class(model_name)
     target = math.tan(math.radians(phi_rs))
     count = {"n": 0}
@@ -269,7 +270,7 @@ def fit_alpha_peak_strength(sigma_v: Sequence[float], tau_p: Sequence[float], e0
     e = np.broadcast_to(np.asarray(e0, dtype=float), s.shape)
     pre = (np.broadcast_to(np.asarray(pre_shear_normal_stress, dtype=float), s.shape)
            if pre_shear_normal_stress is not None else [None] * s.size)
-    start = _resolve_start(model_name, params)
+    start = resolve_start(model_name, params)
     cls = constitutive.model_class(model_name)
     meas = t / s
     count = {"n": 0}

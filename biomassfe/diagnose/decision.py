@@ -20,7 +20,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .fitting import Param, rmse_of
+from biomassfe.calibration.core import Param
+
+from .fitting import rmse_of
 from .heldout import Heldout, validate
 from .locate import row_energy
 from .problem import MIN_REFITS, Problem

@@ -3,14 +3,15 @@
 :func:`biomassfe.calibration.fit.fit_parameters` fits the fields of one *registered* model; the
 diagnosis must also fit a base model wrapped by a mechanism of ``constitutive.extensions``
 (base fields and mechanism fields together, or the mechanism fields alone with the base fixed),
-on all rows or on a held-out subset of rows. This module does that generic fit. It reuses the
-calibration's public pieces (:func:`~biomassfe.calibration.fit.default_columns`,
-:func:`~biomassfe.calibration.fit.default_bounds`, :func:`~biomassfe.calibration.fit.subsample`,
-:data:`~biomassfe.calibration.fit.PENALTY`) and the same misfit measure (each compared column's
-rms residual divided by its recorded range, averaged over columns, then over recordings), so its
-RMSE is the one ``biomassfe calibrate`` reports.
+on all rows or on a held-out subset of rows. This module does that generic fit on the fitting
+core both share (:mod:`biomassfe.calibration.core`: start parameters, bounds, the unit-box
+:class:`~biomassfe.calibration.core.Param`, residual blocks, finite differences, standard
+errors) and the calibration's choice of compared columns
+(:func:`~biomassfe.calibration.fit.default_columns`), so its RMSE (each compared column's rms
+residual divided by its recorded range, averaged over columns, then over recordings) is the one
+``biomassfe calibrate`` reports.
 
-Failed replays. The optimiser sees :data:`~biomassfe.calibration.fit.PENALTY` for a replay that
+Failed replays. The optimiser sees :data:`~biomassfe.calibration.core.PENALTY` for a replay that
 failed (so it backs off); nothing else does. :attr:`Evaluator.failures` says why each replay of
 the last evaluation failed, a :class:`FitOutcome` whose best point has a failed replay says so in
 ``failed`` (and has no RMSE), and a fit prefers any point whose replays all ran.
@@ -26,9 +27,10 @@ model), so the diagnosis is planned in *evaluations* (one replay of every record
   ``1 + p``);
 * a hard evaluation budget ends a run with the best point seen.
 
-Variables. Every free parameter is mapped to ``u`` in [0, 1] over its bounds, logarithmically
-for scale parameters (stresses, rates, and positive ranges spanning more than a factor 50), so
-a finite-difference step of :data:`FD_STEP` is a comparable change for every parameter.
+Variables. Every free parameter is mapped to ``u`` in [0, 1] over its bounds
+(:class:`~biomassfe.calibration.core.Param`), logarithmically for scale parameters
+(:func:`~biomassfe.calibration.core.log_scaled`), so a finite-difference step of
+:data:`FD_STEP` is a comparable change for every parameter.
 """
 
 from __future__ import annotations
@@ -37,16 +39,28 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize
 
 import constitutive
-from biomassfe.calibration.fit import PENALTY, default_bounds, default_columns, subsample
+from biomassfe.calibration.core import (
+    PENALTY,
+    Param,
+    block_rmse,
+    column_ranges,
+    default_bounds,
+    field_meta,
+    forward_differences,
+    log_scaled,
+    residual_block,
+    standard_errors,
+)
+from biomassfe.calibration.fit import default_columns, subsample
 from biomassfe.recordings import QUANTITY_COLUMNS
-from constitutive.parametersets import resolve as resolve_parameters
 
+from . import stats
 from .replayer import ReplayerSet, as_replayer_set
 
 #: finite-difference step in the unit variables u (fraction of the bound width)
@@ -65,60 +79,6 @@ class ReplayFailure(RuntimeError):
 
 
 # -- parameters ------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Param:
-    """A free parameter: where it lives (``"base"`` or ``"mechanism"``), bounds, scaling."""
-
-    name: str
-    owner: str
-    lo: float
-    hi: float
-    log: bool
-    unit: str = ""
-    doc: str = ""
-
-    def __post_init__(self):
-        if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.lo < self.hi):
-            raise ValueError(f"parameter {self.name!r}: bounds ({self.lo}, {self.hi}) must be "
-                             "finite and increasing")
-        if self.log and self.lo <= 0:
-            raise ValueError(f"parameter {self.name!r}: log scaling needs a positive lower "
-                             f"bound, got {self.lo}")
-
-    def to_u(self, v: float) -> float:
-        v = min(max(float(v), self.lo), self.hi)
-        if self.log:
-            return math.log(v / self.lo) / math.log(self.hi / self.lo)
-        return (v - self.lo) / (self.hi - self.lo)
-
-    def to_v(self, u: float) -> float:
-        u = min(max(float(u), 0.0), 1.0)
-        if self.log:
-            return float(self.lo * math.exp(u * math.log(self.hi / self.lo)))
-        return float(self.lo + u * (self.hi - self.lo))
-
-    def dv_du(self, u: float) -> float:
-        if self.log:
-            return self.to_v(u) * math.log(self.hi / self.lo)
-        return self.hi - self.lo
-
-
-def base_start(model_name: str, params) -> object:
-    """The start parameter dataclass: a set name or a ``[[set]]`` TOML file, a mapping, a
-    dataclass or None (defaults)."""
-    cls = constitutive.model_class(model_name).Parameters
-    if params is None:
-        return cls()
-    if isinstance(params, str):
-        return resolve_parameters(params, model_name)[0]
-    if isinstance(params, Mapping):
-        return cls(**params)
-    if isinstance(params, cls):
-        return params
-    raise TypeError(f"params: a set name, a mapping or {cls.__name__}, got "
-                    f"{type(params).__name__}")
-
-
 #: default free parameters and ties of the base models the diagnosis knows; other models free
 #: every bounded field outside NOT_FITTED
 BASE_FREE = {
@@ -132,14 +92,13 @@ def base_params(model_name: str, start, free: Sequence[str] | None = None) -> li
     if free is None:
         free = default_free(model_name)
     bnd = default_bounds(model_name, start, list(free))
-    meta = {f.name: dict(f.metadata) for f in
-            dataclasses.fields(constitutive.model_class(model_name).Parameters)}
+    meta = field_meta(model_name)
     out = []
     for name in free:
         lo, hi = bnd[name]
         unit = meta.get(name, {}).get("unit", "")
-        log = unit == "Pa" or (lo > 0 and hi / lo > 50.0)
-        out.append(Param(name, "base", lo, hi, log, unit, meta.get(name, {}).get("doc", "")))
+        out.append(Param(name=name, owner="base", lo=lo, hi=hi, log=log_scaled(unit, lo, hi),
+                         unit=unit, doc=meta.get(name, {}).get("doc", "")))
     return out
 
 
@@ -288,16 +247,6 @@ def take_rows(rec, idx: np.ndarray):
                     path=rec.path)
 
 
-def column_ranges(rec, cols: Sequence[str]) -> np.ndarray:
-    """Recorded range of each column (its magnitude, or 1, where the column is flat)."""
-    r = np.array([float(np.ptp(rec.columns[c])) for c in cols])
-    for k, c in enumerate(cols):
-        if r[k] <= 0:
-            m = float(np.abs(rec.columns[c]).max())
-            r[k] = m if m > 0 else 1.0
-    return r
-
-
 def _denoised_drive(rec) -> bool:
     """Whether an element replay of ``rec`` follows a denoised driving path."""
     if rec.test not in ("oedometer", "triaxial", "isotropic", "simple_shear"):
@@ -395,10 +344,7 @@ class Evaluator:
             if isinstance(sim, Exception):
                 out.append(np.full((len(cols), rec.n), PENALTY))
                 continue
-            b = np.empty((len(cols), rec.n))
-            for k, c in enumerate(cols):
-                b[k] = (np.asarray(sim.columns[c], dtype=float)
-                        - np.asarray(rec.columns[c], dtype=float)) / rg[k]
+            b = residual_block(sim, rec, cols, rg)
             bad = [c for c, row in zip(cols, b, strict=True) if not np.all(np.isfinite(row))]
             if bad:
                 self.failures[i] = (f"{rec.path or rec.test}: the replay gave non-finite values "
@@ -456,17 +402,51 @@ def jacobian(factory, ev: Evaluator, params: Sequence[Param], values: Mapping[st
             model = None
         return scaled_vector(ev.blocks(model, "fit"))
 
+    def stepped(uu):
+        fj = vec(uu)
+        return None if ev.failure() is not None else fj
+
     f0 = vec(u)
     if ev.failure() is not None:
         raise ReplayFailure(f"the model cannot replay the fitting rows: {ev.failure()}")
-    J = np.empty((f0.size, len(params)))
-    for j in range(len(params)):
-        h = FD_STEP if u[j] + FD_STEP <= 1.0 else -FD_STEP
-        uj = u.copy()
-        uj[j] += h
-        fj = vec(uj)
-        J[:, j] = 0.0 if ev.failure() is not None else (fj - f0) / h
-    return J, f0
+    return forward_differences(stepped, u, f0, FD_STEP), f0
+
+
+def stderr_at(factory, ev: Evaluator, params: Sequence[Param], values: Mapping[str, float]
+              ) -> tuple[dict[str, float], str | None]:
+    """Standard errors of ``params`` at ``values`` (a fit's point), and why they are NaN.
+
+    From a finite-difference Jacobian of the unscaled fit-row residuals (1 + p evaluations),
+    the Gauss-Newton covariance with the pseudo-inverse, inflated by ``n / n_eff`` for the
+    autocorrelation of the residuals (:func:`biomassfe.diagnose.stats.n_effective` of each
+    column); see :func:`biomassfe.calibration.core.standard_errors`. Where a replay of the
+    Jacobian failed every error is NaN and the text says why (else it is None).
+    """
+    params = list(params)
+    u = np.array([p.to_u(values[p.name]) for p in params])
+    failed = {}
+
+    def blocks(uu):
+        v = {p.name: p.to_v(x) for p, x in zip(params, uu, strict=True)}
+        try:
+            model = factory(v)
+        except Exception:  # noqa: BLE001 - an invalid combination: reported as a failed replay
+            model = None
+        out = ev.blocks(model, "fit")
+        if ev.failure() is not None:
+            failed.setdefault("why", ev.failure())
+        return out
+
+    blocks0 = blocks(u)  # also the residuals whose autocorrelation gives n_eff
+    f0 = np.concatenate([b.ravel() for b in blocks0])
+    J = forward_differences(lambda uu: np.concatenate([b.ravel() for b in blocks(uu)]), u, f0,
+                            FD_STEP)
+    if failed:
+        return {q.name: math.nan for q in params}, f"replay failed: {failed['why']}"
+    n_eff = sum(stats.n_effective(row) for b in blocks0 for row in b)
+    sd = standard_errors(J, float(f0 @ f0), [q.dv_du(x) for q, x in zip(params, u, strict=True)],
+                         inflation=J.shape[0] / max(n_eff, 1.0), pseudo_inverse=True)
+    return {q.name: float(s) for q, s in zip(params, sd, strict=True)}, None
 
 
 def rmse_of(blocks: Sequence[np.ndarray], masks: Sequence[np.ndarray] | None = None) -> float:
@@ -483,7 +463,7 @@ def rmse_per(blocks: Sequence[np.ndarray], masks: Sequence[np.ndarray] | None = 
         bb = b if m is None else b[:, m]
         if bb.shape[1] == 0:
             continue
-        out.append(float(np.mean(np.sqrt(np.mean(bb * bb, axis=1)))))
+        out.append(block_rmse(bb))
     return out
 
 
@@ -503,7 +483,7 @@ def _limited(f, count, local):
     return g
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True)
 class FitOutcome:
     """A fit: values of the free parameters, the fit-row residual blocks and the cost.
 
@@ -517,34 +497,8 @@ class FitOutcome:
     rmse: float
     blocks: list[np.ndarray]
     n_evaluations: int
-    jacobian: np.ndarray | None = None
-    u: np.ndarray | None = None
-    starts: list[dict] = field(default_factory=list)
     seconds: float = 0.0
     failed: str | None = None
-
-    def stderr(self, n_eff_ratio: float = 1.0) -> dict[str, float]:
-        """Standard errors from the last Jacobian (Gauss-Newton covariance), inflated by
-        ``1/n_eff_ratio`` for autocorrelated residuals (``n_eff / n``)."""
-        if self.jacobian is None or self.u is None or self.failed is not None:
-            return {p.name: math.nan for p in self.params}
-        J = self.jacobian
-        r = np.concatenate([b.ravel() for b in self.blocks])
-        m, p = J.shape
-        # J is of the scaled residual; recover the unscaled covariance via the cost
-        s2 = 2.0 * self.cost / max(m - p, 1)
-        try:
-            JTJ = J.T @ J
-            if np.linalg.cond(JTJ) > 1e14:
-                raise np.linalg.LinAlgError
-            cov = s2 * np.linalg.inv(JTJ) / max(n_eff_ratio, 1e-6)
-        except np.linalg.LinAlgError:
-            return {q.name: math.inf for q in self.params}
-        del r
-        out = {}
-        for k, q in enumerate(self.params):
-            out[q.name] = float(math.sqrt(max(cov[k, k], 0.0)) * abs(q.dv_du(self.u[k])))
-        return out
 
 
 def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params: Sequence[Param],
@@ -622,22 +576,13 @@ def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params:
     p = len(params)
     jstate = {"J": None, "u": None, "f": None, "calls": 0}
 
-    def fd_jac(u, f0):
-        J = np.empty((f0.size, p))
-        for j in range(p):
-            h = FD_STEP if u[j] + FD_STEP <= 1.0 else -FD_STEP
-            uj = np.array(u, dtype=float)
-            uj[j] += h
-            J[:, j] = (residual(uj) - f0) / h
-        return J
-
     def jac(u):
         u = np.asarray(u, dtype=float)
         f = residual(u)
         st = jstate
         st["calls"] += 1
         if st["J"] is None or st["calls"] % FD_REFRESH == 1 or FD_REFRESH == 1:
-            J = fd_jac(u, f)
+            J = forward_differences(residual, u, f, FD_STEP)
         else:
             du = u - st["u"]
             nn = float(du @ du)
@@ -654,7 +599,6 @@ def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params:
     rng = np.random.default_rng(seed)
     for _ in range(max(0, multistart - len(starts))):
         starts.append(np.clip(u0 + spread * rng.uniform(-1, 1, size=p), 0.0, 1.0))
-    info = []
     if p == 0:
         residual(np.zeros(0))
     else:
@@ -667,29 +611,25 @@ def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params:
             pass
         scored.sort(key=lambda x: x[0])
         chosen = scored[:max(keep, 1)]
-        for r_i, (c0, su) in enumerate(chosen):
+        for r_i, (_, su) in enumerate(chosen):
             jstate.update(J=None, calls=0)
-            msg = "budget"
             # each refined start gets an equal share of what is left
             share = (budget - count["n"]) // (len(chosen) - r_i)
             local = {"limit": count["n"] + share}
             try:
-                res = optimize.least_squares(_limited(residual, count, local), su,
-                                             jac=_limited(jac, count, local), bounds=(0.0, 1.0),
-                                             method="trf", x_scale=1.0, ftol=ftol, xtol=1e-4,
-                                             gtol=1e-8, max_nfev=budget)
-                msg = str(res.message)
+                optimize.least_squares(_limited(residual, count, local), su,
+                                       jac=_limited(jac, count, local), bounds=(0.0, 1.0),
+                                       method="trf", x_scale=1.0, ftol=ftol, xtol=1e-4,
+                                       gtol=1e-8, max_nfev=budget)
             except _Budget:
                 pass
-            info.append({"start": values_of(su), "start_cost": c0, "message": msg})
             if count["n"] >= budget:
                 break
     u_best = best["u"] if best["u"] is not None else u0
-    J = jstate["J"] if jstate["u"] is not None and np.allclose(jstate["u"], u_best) else None
     blocks = best["blocks"]
     failed = best["failed"]
     return FitOutcome(values={p_.name: p_.to_v(x) for p_, x in zip(params, u_best, strict=True)},
                       params=params, cost=best["cost"],
                       rmse=math.nan if failed else rmse_of(blocks, masks),
-                      blocks=blocks, n_evaluations=count["n"], jacobian=J, u=u_best,
-                      starts=info, seconds=time.perf_counter() - t0, failed=failed)
+                      blocks=blocks, n_evaluations=count["n"],
+                      seconds=time.perf_counter() - t0, failed=failed)

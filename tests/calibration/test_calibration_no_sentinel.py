@@ -18,7 +18,8 @@ import pytest
 
 import constitutive
 from biomassfe.calibration import cli
-from biomassfe.calibration.fit import PENALTY, fit_parameters, fit_scalar, rmse
+from biomassfe.calibration.core import PENALTY
+from biomassfe.calibration.fit import fit_parameters, fit_scalar, rmse
 from biomassfe.lab import replay as lab_replay
 from biomassfe.recordings import write_recording
 

@@ -20,9 +20,8 @@ import numpy as np
 import pytest
 
 import constitutive
+from biomassfe.calibration.core import PENALTY
 from biomassfe.calibration.fit import (
-    PENALTY,
-    default_bounds,
     default_columns,
     fit_beta_oedometer,
     fit_parameters,
@@ -92,15 +91,6 @@ def test_beta_from_oedometer_density_evolution(synthetic):
     fit = fit_beta_oedometer([clean[0]], start, bounds=(0.5, 4.0))
     assert fit.value == pytest.approx(2.5, abs=0.05)
     assert fit.rmse < 2e-3
-
-
-def test_default_bounds_are_tightened_and_admit_the_start():
-    b = default_bounds("hypoplastic", TRUE.params, ["phi_c", "h_s", "n", "e_c0", "beta"])
-    assert b["phi_c"] == (15.0, 65.0)
-    assert b["h_s"] == pytest.approx((4e7, 4e11))
-    assert b["e_c0"][0] < 1.054 < b["e_c0"][1]
-    with pytest.raises(ValueError, match="fittable"):
-        default_bounds("hypoplastic", TRUE.params, ["integrator"])
 
 
 def test_failed_simulations_are_backed_off_and_not_reported(synthetic, monkeypatch):

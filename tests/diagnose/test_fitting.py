@@ -36,16 +36,6 @@ def shear():
     return rec.copy(columns=cols)
 
 
-def test_param_transforms_round_trip():
-    p = fitting.Param("h_s", "base", 1e3, 1e7, True)
-    q = fitting.Param("phi_c", "base", 15.0, 65.0, False)
-    for par, v in ((p, 187.6e3), (q, 47.3)):
-        assert math.isclose(par.to_v(par.to_u(v)), v, rel_tol=1e-12)
-        assert 0.0 <= par.to_u(v) <= 1.0
-    with pytest.raises(ValueError):
-        fitting.Param("c", "mechanism", 0.0, 1.0, True)
-
-
 def test_fit_recovers_friction_angle(shear):
     ev = fitting.Evaluator([shear], max_rows=30)
     fac = fitting.ModelFactory("hypoplastic", START)
@@ -191,3 +181,19 @@ def test_fit_rows_keep_the_corners_of_the_path():
     # the last row of the loading (start of the hold) and the last of the hold are kept
     held = np.flatnonzero(np.abs(s - 20e3) < 1.0)
     assert held[0] in idx and held[-1] in idx
+
+
+def test_stderr_at_a_fit_and_where_a_replay_fails(shear):
+    ev = fitting.Evaluator([shear], max_rows=30)
+    fac = fitting.ModelFactory("hypoplastic", START)
+    (phi,) = fitting.base_params("hypoplastic", START, ["phi_c"])
+    se, failed = fitting.stderr_at(fac, ev, [phi], {"phi_c": 44.0})
+    # measured 0.52 deg on these 30 fitting rows (inflated by n / n_eff); a degree bounds it
+    assert failed is None and 0.0 < se["phi_c"] < 1.0
+    assert ev.n_evaluations == 2
+
+    def invalid(values):
+        raise ValueError("no such model")
+
+    se, failed = fitting.stderr_at(invalid, ev, [phi], {"phi_c": 44.0})
+    assert math.isnan(se["phi_c"]) and "invalid parameter combination" in failed

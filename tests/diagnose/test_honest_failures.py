@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 
 import constitutive
-from biomassfe.calibration.fit import PENALTY, fit_parameters
+from biomassfe.calibration.core import PENALTY
+from biomassfe.calibration.fit import fit_parameters
 from biomassfe.lab import replay as lab_replay
 from biomassfe.recordings import write_recording
 
