@@ -86,11 +86,11 @@ def models():
 
 def solver_cost(mesh, model, steps: int) -> tuple[float, int]:
     s = Solver(mesh, model, void_ratio=1.0, stress=-1.0e3 * np.eye(3), gravity=(0.0, -9.81),
-               fixes=[Fix(("left", "right"), x=0.0, name="sides")],
-               walls=[RigidWall(mesh.walls["base"], name="base", friction_deg=15.0)])
-    s.run(Stage("warm-up", 10.0, max_steps=5, damping=0.5))  # numba compilation
+               fixes=[Fix(tags=("left", "right"), x=0.0, name="sides")],
+               walls=[RigidWall(segment=mesh.walls["base"], name="base", friction_deg=15.0)])
+    s.run(Stage(name="warm-up", duration=10.0, max_steps=5, damping=0.5))  # numba compilation
     t0 = time.perf_counter()
-    s.run(Stage("timed", 1e3, max_steps=steps, damping=0.5))
+    s.run(Stage(name="timed", duration=1e3, max_steps=steps, damping=0.5))
     return (time.perf_counter() - t0) / steps / s.n_cells, s.n_cells
 
 
@@ -104,12 +104,10 @@ def dolfinx_cost(mesh, repeats: int) -> float:
 
     dm = DistributedMesh(mesh, MPI.COMM_SELF)
     V = dm.V
-    import dolfinx.fem
-
-    vel = dolfinx.fem.Function(V)
+    vel = compat.function(V, "v")
     vel.x.array[:] = np.random.default_rng(0).normal(size=vel.x.array.shape)
     Q = compat.quadrature_space(dm.mesh, 1, (2, 2))
-    sigma = dolfinx.fem.Function(Q)
+    sigma = compat.function(Q, "sigma")
     w = ufl.TestFunction(V)
     dx = compat.quadrature_measure(dm.mesh, 1)
     force = compat.form(ufl.inner(sigma, ufl.grad(w)) * dx)
@@ -149,15 +147,16 @@ def hypoplastic_flow(mesh, steps: int, comm=None) -> dict:
 
     kw = {} if comm is None else {"comm": comm}
     s = Solver(mesh, model, void_ratio=1.0, stress=geostatic, gravity=(0.0, -9.81),
-               fixes=[Fix(("left",), x=0.0, name="left")],
-               walls=[RigidWall(mesh.walls["base"], name="base", friction_deg=30.0),
-                      RigidWall(mesh.walls["right"], name="right")], **kw)
-    s.run(Stage("warm-up", 10.0, max_steps=5, release=("right",)))  # numba compilation
+               fixes=[Fix(tags=("left",), x=0.0, name="left")],
+               walls=[RigidWall(segment=mesh.walls["base"], name="base", friction_deg=30.0),
+                      RigidWall(segment=mesh.walls["right"], name="right")], **kw)
+    # numba compilation
+    s.run(Stage(name="warm-up", duration=10.0, max_steps=5, release=("right",)))
     before = dict(s.timings)
     if comm is not None:
         comm.Barrier()
     t0 = time.perf_counter()
-    s.run(Stage("flow", 10.0, max_steps=steps))
+    s.run(Stage(name="flow", duration=10.0, max_steps=steps))
     wall = time.perf_counter() - t0
     parts = {k: s.timings[k] - before[k] for k in TIMED_PARTS}
     parts["rest"] = wall - sum(parts.values())
@@ -202,7 +201,7 @@ def part_collapse() -> None:
     s = column_solver(1.0, 0.004, model=sand(), rough_base=True)
     remesher = Remesher(min_angle_deg=15.0, check_every=20)  # as the runout test
     t0 = time.perf_counter()
-    s.run(Stage("collapse", 1.0, release=("right",),
+    s.run(Stage(name="collapse", duration=1.0, release=("right",),
                 stop=KineticEnergyStop(1e-3, min_time=0.3)), hooks=[remesher])
     wall = time.perf_counter() - t0
     share = remesher.seconds / wall

@@ -56,7 +56,7 @@ def run_studies(out: Path, names: list[str], comm) -> None:
     # DOLFINx's first import initialises PETSc, a collective call on every rank: done here, on
     # all ranks, not inside a case that runs on rank 0 alone (the others would wait at the
     # barrier below while rank 0 waits for them in PETSc)
-    import dolfinx  # noqa: F401
+    import biomassfe.fem.compat  # noqa: F401
 
     from biomassfe.scenarios import config
     from biomassfe.scenarios.runner import RunFailed, run

@@ -187,19 +187,19 @@ class HopperDischarge(Experiment):
         slide = g.opening == "slide"
         for side in sides:
             velocity = self._slide_velocity(side) if slide else (0.0, 0.0)
-            walls.append(RigidWall(mw[f"wall_{side}"], name=f"wall_{side}", friction_deg=phi,
-                                   no_slip=no_slip, velocity=velocity, t0=0.0))
+            walls.append(RigidWall(segment=mw[f"wall_{side}"], name=f"wall_{side}",
+                                   friction_deg=phi, no_slip=no_slip, velocity=velocity, t0=0.0))
             if f"bin_{side}" in mw:
-                walls.append(RigidWall(mw[f"bin_{side}"], name=f"bin_{side}",
+                walls.append(RigidWall(segment=mw[f"bin_{side}"], name=f"bin_{side}",
                                        friction_deg=phi, no_slip=no_slip))
-        walls.append(RigidWall(mw["gate"], name="gate", open_at=t_open))
+        walls.append(RigidWall(segment=mw["gate"], name="gate", open_at=t_open))
         fixes = []
         if g.half:
             top = self.mesh.params["bin_top"] + 1.0
             # nodes that reach the symmetry line from the free surface stay on its side too
-            walls.append(RigidWall(Wall((0.0, top), (0.0, self.y_sink - 1.0)),
+            walls.append(RigidWall(segment=Wall((0.0, top), (0.0, self.y_sink - 1.0)),
                                    name="symmetry_wall"))
-            fixes.append(Fix(("symmetry",), x=0.0, name="symmetry"))
+            fixes.append(Fix(tags=("symmetry",), x=0.0, name="symmetry"))
         return walls, fixes
 
     def _slide_velocity(self, side: str):
@@ -261,11 +261,11 @@ class HopperDischarge(Experiment):
         ramp = 0.2 if unstressed else 0.0
         # settled: rms speed below settle_speed, i.e. KE below M v^2 / 2 (M of the slice)
         m_slice = self.charge_kg / (self.factor * 1.0)
-        settle = Stage("settle", r.settle_time, damping=r.settle_damping,
+        settle = Stage(name="settle", duration=r.settle_time, damping=r.settle_damping,
                        gravity=(0.0, -G), gravity_ramp=ramp,
                        stop=KineticEnergyStop(0.0, min_time=max(0.1, 1.5 * ramp),
                                               floor=0.5 * m_slice * r.settle_speed ** 2))
-        discharge = Stage("discharge", r.discharge_time, release=("gate",))
+        discharge = Stage(name="discharge", duration=r.discharge_time, release=("gate",))
         return [("settle", settle), ("discharge", discharge)]
 
     def on_phase(self, name: str, solver) -> None:

@@ -120,20 +120,20 @@ class IntruderShear(Experiment):
         g, mw = self.g, self.mesh.walls
         phi = g.wall_friction_deg
         top = g.fill_height_m + 1.0
-        walls = [RigidWall(mw["container_wall"], name="container_wall", friction_deg=phi),
-                 RigidWall(mw["base"], name="base", friction_deg=phi),
-                 RigidWall(mw["intruder"], name="intruder", friction_deg=phi,
+        walls = [RigidWall(segment=mw["container_wall"], name="container_wall", friction_deg=phi),
+                 RigidWall(segment=mw["base"], name="base", friction_deg=phi),
+                 RigidWall(segment=mw["intruder"], name="intruder", friction_deg=phi,
                            velocity=self._intruder_velocity),
                  # the piston's side, which rises out of the hole into the material: without it
                  # the material beside the intruder's edge flowed in under the piston's face
-                 RigidWall(meshes.Wall((g.intruder_radius, 0.0),
+                 RigidWall(segment=meshes.Wall((g.intruder_radius, 0.0),
                                        (g.intruder_radius, -g.intrusion_m - g.cell_size)),
                            name="intruder_side", friction_deg=phi,
                            velocity=self._intruder_velocity),
                  # nodes that reach the axis from elsewhere stay on its side too
-                 RigidWall(meshes.Wall((0.0, top), (0.0, -1.0)), name="axis_wall")]
-        fixes = [Fix(("axis",), x=0.0, name="axis"),
-                 Fix(("outer_ring",), y=0.0, name="outer_ring", start_at=self.t_unload
+                 RigidWall(segment=meshes.Wall((0.0, top), (0.0, -1.0)), name="axis_wall")]
+        fixes = [Fix(tags=("axis",), x=0.0, name="axis"),
+                 Fix(tags=("outer_ring",), y=0.0, name="outer_ring", start_at=self.t_unload
                      if self.t_unload is not None else math.inf)]
         loads = [Pressure(("inner_lid",), self._lid_pressure(True), name="inner_lid"),
                  Pressure(("outer_ring",), self._lid_pressure(False), name="ring_load")]
@@ -170,13 +170,13 @@ class IntruderShear(Experiment):
             return KineticEnergyStop(0.0, min_time=min_time, floor=floor)
 
         return [
-            ("settle", Stage("settle", r.settle_time, damping=r.settle_damping,
+            ("settle", Stage(name="settle", duration=r.settle_time, damping=r.settle_damping,
                              stop=rest(0.1))),
-            ("preload", Stage("preload", g.preload_time + r.settle_time,
+            ("preload", Stage(name="preload", duration=g.preload_time + r.settle_time,
                               damping=r.settle_damping, stop=rest(1.2 * g.preload_time))),
-            ("unload", Stage("unload", r.settle_time, damping=r.settle_damping,
+            ("unload", Stage(name="unload", duration=r.settle_time, damping=r.settle_damping,
                              stop=rest(0.05))),
-            ("intrude", Stage("intrude", g.intrusion_m / g.intruder_speed)),
+            ("intrude", Stage(name="intrude", duration=g.intrusion_m / g.intruder_speed)),
         ]
 
     def on_phase(self, name: str, solver) -> None:

@@ -157,15 +157,17 @@ class RampFlow(Experiment):
         no_slip = g.base_contact == "no_slip"
         base_phi = 0.0 if no_slip else g.base_friction_deg
         walls = [
-            RigidWall(mw["box_base"], name="box_base", no_slip=no_slip, friction_deg=base_phi),
-            RigidWall(mw["ramp_base"], name="ramp_base", no_slip=no_slip,
+            RigidWall(segment=mw["box_base"], name="box_base", no_slip=no_slip,
                       friction_deg=base_phi),
-            RigidWall(mw["box_back"], name="box_back", friction_deg=g.box_wall_friction_deg),
-            RigidWall(mw["gate"], name="gate", friction_deg=g.box_wall_friction_deg,
+            RigidWall(segment=mw["ramp_base"], name="ramp_base", no_slip=no_slip,
+                      friction_deg=base_phi),
+            RigidWall(segment=mw["box_back"], name="box_back",
+                      friction_deg=g.box_wall_friction_deg),
+            RigidWall(segment=mw["gate"], name="gate", friction_deg=g.box_wall_friction_deg,
                       open_at=t_open),
         ]
         if "box_front" in mw:
-            walls.append(RigidWall(mw["box_front"], name="box_front",
+            walls.append(RigidWall(segment=mw["box_front"], name="box_front",
                                    friction_deg=g.box_wall_friction_deg))
         return walls
 
@@ -198,11 +200,11 @@ class RampFlow(Experiment):
 
         r = self.run_opts
         ramp = 0.2 if r.settle_start == "unstressed" else 0.0
-        settle = Stage("settle", r.settle_time, damping=r.settle_damping, gravity=(0.0, -G),
-                       gravity_ramp=ramp,
+        settle = Stage(name="settle", duration=r.settle_time, damping=r.settle_damping,
+                       gravity=(0.0, -G), gravity_ramp=ramp,
                        stop=KineticEnergyStop(0.0, min_time=max(0.1, 1.5 * ramp),
                                               floor=0.5 * self.charge_kg * r.settle_speed ** 2))
-        flow = Stage("flow", r.discharge_time, release=("gate",))
+        flow = Stage(name="flow", duration=r.discharge_time, release=("gate",))
         return [("settle", settle), ("flow", flow)]
 
     def on_phase(self, name: str, solver) -> None:

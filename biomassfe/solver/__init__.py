@@ -2,14 +2,19 @@
 
 >>> from biomassfe.solver import Solver, Stage, RigidWall, Fix
 >>> s = Solver(mesh, constitutive.get("hypoplastic", "pine-as-ground"), void_ratio=1.0,
-...            walls=[RigidWall(mesh.walls["base"], name="base", friction_deg=15.0)])
->>> s.run(Stage("settle", 2.0, damping=0.7, gravity=(0, -9.81), gravity_ramp=0.5))
+...            walls=[RigidWall(segment=mesh.walls["base"], name="base", friction_deg=15.0)])
+>>> s.run(Stage(name="settle", duration=2.0, damping=0.7, gravity=(0, -9.81), gravity_ramp=0.5))
 
-See :mod:`biomassfe.solver.explicit` for the scheme and what runs where.
+The modules: :mod:`~biomassfe.solver.explicit` (the scheme, what runs where, the solver's
+public methods), :mod:`~biomassfe.solver.anti_locking` (the volumetric treatments),
+:mod:`~biomassfe.solver.walls`, :mod:`~biomassfe.solver.outlets`,
+:mod:`~biomassfe.solver.damping`, :mod:`~biomassfe.solver.stability` (time step, failures),
+:mod:`~biomassfe.solver.remesh`, :mod:`~biomassfe.solver.checkpoint` and
+:mod:`~biomassfe.solver.output`.
 """
 
 from .damping import KineticEnergyStop
-from .explicit import Solver, SolverOptions, Stage
+from .explicit import Snapshot, Solver, SolverOptions, Stage
 from .outlets import Pressure, SinkLine
 from .stability import SolverError
 from .walls import Fix, RigidWall
@@ -20,6 +25,7 @@ __all__ = [
     "Pressure",
     "RigidWall",
     "SinkLine",
+    "Snapshot",
     "Solver",
     "SolverError",
     "SolverOptions",

@@ -24,13 +24,15 @@ from meshes import TriMesh, Wall
 FORMAT = 1
 
 
-def _gather_cells(solver, cells_local, cell_gid, cell_mass, state, theta):
-    local = {"gid": cell_gid, "cells": solver.dmesh.node_gid[cells_local], "mass": cell_mass,
-             "theta": theta}
-    if solver._patch_global is not None:
-        local["patch"] = solver._patch_global[cell_gid]
-    for nm in state.names():
-        local["state:" + nm] = getattr(state, nm)
+def _gather_cells(solver, snap, theta):
+    local = {"gid": snap.cell_gid, "cells": solver.dmesh.node_gid[snap.cells],
+             "mass": snap.cell_mass, "theta": theta}
+    # the patches of the cells the snapshot holds (it may predate a removal of cells)
+    patches = solver.patch_ids(snap.cell_gid)
+    if patches is not None:
+        local["patch"] = patches
+    for nm in snap.state.names():
+        local["state:" + nm] = getattr(snap.state, nm)
     parts = solver.comm.gather(local, root=0) if solver.comm.size > 1 else [local]
     if solver.comm.rank != 0:
         return None
@@ -39,13 +41,13 @@ def _gather_cells(solver, cells_local, cell_gid, cell_mass, state, theta):
     return {k: v[order] for k, v in merged.items()}
 
 
-def _write(solver, path, x, v, cells_local, cell_gid, cell_mass, state, theta, meta) -> None:
+def _write(solver, path, snap, theta, meta) -> None:
     from .remesh import active_trimesh
 
     dm = solver.dmesh
-    xg = dm.gather_nodes(x)
-    vg = dm.gather_nodes(v)
-    merged = _gather_cells(solver, cells_local, cell_gid, cell_mass, state, theta)
+    xg = dm.gather_nodes(snap.x)
+    vg = dm.gather_nodes(snap.v)
+    merged = _gather_cells(solver, snap, theta)
     if solver.comm.rank != 0:
         solver.comm.barrier()
         return
@@ -78,30 +80,28 @@ def _write(solver, path, x, v, cells_local, cell_gid, cell_mass, state, theta, m
         solver.comm.barrier()
 
 
-def _meta(solver, t, step, dt, dt_prev, discharged, walls) -> dict:
+def _meta(solver, snap) -> dict:
     return {
-        "time": t, "step": step, "dt": dt, "dt_prev": dt_prev, "dt0": solver.dt0,
-        "discharged": discharged, "gravity": solver.gravity.tolist(),
-        "wall_states": {w.name: st for w, st in zip(solver.walls, walls, strict=True)},
+        "time": snap.t, "step": snap.step, "dt": snap.dt, "dt_prev": snap.dt_prev,
+        "dt0": solver.dt0, "discharged": snap.discharged, "gravity": solver.gravity.tolist(),
+        "wall_states": {w.name: st for w, st in zip(solver.walls, snap.walls, strict=True)},
         "history": solver.history, "remeshes": solver.remeshes, "dilute": solver.dilute,
     }
 
 
 def save_checkpoint(solver, path) -> Path:
     """Write the solver's current state to ``path`` (collective; rank 0 writes)."""
-    meta = _meta(solver, solver.t, solver.step, solver.dt, solver.dt_prev, solver.discharged,
-                 [w.state() for w in solver.walls])
-    _write(solver, path, solver.x, solver.v, solver.cells, solver.cell_gid, solver.cell_mass,
-           solver.state, solver._theta, meta)
+    snap = solver.snapshot()
+    _write(solver, path, snap, solver.dilatation_rate, _meta(solver, snap))
     return Path(path)
 
 
 def save_snapshot(solver, snap, path) -> Path:
-    """Write an in-memory snapshot (the last good state) like a checkpoint. Called on every
-    rank when the run fails collectively (every failure goes through the dt reduction)."""
-    meta = _meta(solver, snap.t, snap.step, snap.dt, snap.dt_prev, snap.discharged, snap.walls)
-    _write(solver, path, snap.x, snap.v, snap.cells, snap.cell_gid, snap.cell_mass,
-           snap.state, np.zeros(len(snap.cell_gid)), meta)
+    """Write a :class:`~biomassfe.solver.explicit.Snapshot` (the last good state) like a
+    checkpoint. Called on every rank when the run fails collectively (every failure goes
+    through the dt reduction). The snapshot holds no dilatation rate: the restart's first
+    step has no bulk viscosity from the step before."""
+    _write(solver, path, snap, np.zeros(len(snap.cell_gid)), _meta(solver, snap))
     return Path(path)
 
 
@@ -135,18 +135,8 @@ def restart(path, model, *, comm=None, **solver_kwargs):
     s = Solver(mesh, model, state=state, velocity=arrays["velocity"],
                cell_mass=arrays["cell_mass"], gravity=meta["gravity"], comm=comm,
                patches=arrays.get("patch"), **solver_kwargs)
-    s.t = float(meta["time"])
-    s.step = int(meta["step"])
-    s.dt = float(meta["dt"])
-    s.dt_prev = float(meta["dt_prev"])
-    s.dt0 = meta["dt0"]
-    s.discharged = float(meta["discharged"])
-    s.history = list(meta["history"])
-    s.remeshes = int(meta.get("remeshes", 0))
-    s.dilute = float(meta.get("dilute", 0.0))
-    for w in s.walls:
-        if w.name in meta["wall_states"]:
-            w.restore(meta["wall_states"][w.name])
-    s._theta[:] = arrays["theta"][s.cell_gid]  # the bulk viscosity of the last step
-    s._internal_force()  # the force at the restart time (loads, gravity at t)
+    s.restore(time=meta["time"], step=meta["step"], dt=meta["dt"], dt_prev=meta["dt_prev"],
+              dt0=meta["dt0"], discharged=meta["discharged"], dilute=meta.get("dilute", 0.0),
+              remeshes=meta.get("remeshes", 0), history=meta["history"],
+              wall_states=meta["wall_states"], dilatation_rate=arrays["theta"])
     return s

@@ -12,45 +12,34 @@ Scheme (central differences with a variable step, lumped mass)::
 What runs where. Every step is numpy and numba on arrays extracted once from DOLFINx by
 :class:`biomassfe.fem.distributed.DistributedMesh` (node coordinates, cell->node map, the
 index map of shared nodes). Shape-function gradients are recomputed from the current nodal
-coordinates in compiled loops (:mod:`biomassfe.fem.kernels.kinematics`, :mod:`biomassfe.fem.kernels.forces`);
-nodal sums over ranks go through a DOLFINx vector scatter (``sum_shared``). DOLFINx is used for
-the mesh, its distribution, output and verification, never inside the step.
+coordinates in compiled loops (:mod:`biomassfe.fem.kernels.kinematics`,
+:mod:`biomassfe.fem.kernels.forces`); nodal sums over ranks go through a DOLFINx vector
+scatter (``sum_shared``). DOLFINx is used for the mesh, its distribution, output and
+verification, never inside the step.
 
-Anti-locking (``SolverOptions.volumetric``). Linear triangles lock when the flow is isochoric
-(plastic flow, critical states): one volume constraint per cell is more than the mesh's two
-velocity components per node can meet. The volumetric strain rate is therefore replaced by
-its volume-weighted mean over a patch of cells, ``D_e <- dev D_e + theta_P / 3 I``, before the
-plugin sees it, and the internal force uses the same mean of the cells' mean stresses (the
-transpose of that map, so the discrete power balances).
+What its neighbours use. Remeshing continues the run on a new mesh with :meth:`Solver.rebuild`;
+checkpoints write :meth:`Solver.snapshot` (the periodic one, :attr:`Solver.last_good`, after a
+failure) with :meth:`Solver.patch_ids` and :attr:`Solver.dilatation_rate`, and a restart hands
+the clock, counters and history back with :meth:`Solver.restore`.
 
-* ``"patch"`` (default): patches are pairs of triangles (a few triples), found once on the
-  global mesh (:mod:`biomassfe.fem.kernels.patches`): the mean-dilatation quadrilateral of Nagtegaal,
-  Parks & Rice (1974), about one constraint per node. The patch mean is a projection, so the
-  pressure the model holds (which sets a frictional material's strength) equals the pressure
-  in the forces.
-* ``"nodal"``: the average over node stars (Bonet & Burton 1998, written for rates). Also
-  lock-free (Prandtl test), but the double average is not a projection: at a free surface the
-  equilibrium needs a lower pressure in the surface cells than the forces carry, which a
-  cohesionless cone cannot hold: on the incline of ``tests/solver/test_incline.py`` the
-  surface cells go stress-free and the surface nodes slide away. Kept for comparison.
-* ``"cell"``: plain triangles (locks by 17 % in the Prandtl test).
-
-Bulk viscosity enters the averaged pressure.
+Anti-locking (``SolverOptions.volumetric``). Linear triangles lock when the flow is isochoric;
+the volumetric strain rate the plugin sees, and the pressure in the forces, are averaged over
+patches of cells: pairs of triangles by default. The treatments, one class each, are in
+:mod:`biomassfe.solver.anti_locking`.
 
 Mass. Cell masses are fixed (Lagrangian) from ``rho_p / (1 + e0)`` times the initial volume,
-and re-set only on remeshing; the nodal lumped masses follow (:mod:`biomassfe.fem.kernels.mass`). The
-model's own void ratio (which, with the averaged dilatation, follows the patch rather than the
-cell) is its state variable; the density written out is the cell mass over its volume.
+and re-set only on remeshing; the nodal lumped masses follow (:mod:`biomassfe.fem.kernels.mass`).
+The model's own void ratio (which, with the averaged dilatation, follows the patch rather than
+the cell) is its state variable; the density written out is the cell mass over its volume.
 """
 
 from __future__ import annotations
 
 import math
-import re
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -58,9 +47,10 @@ import numpy as np
 from biomassfe.fem.kernels import forces as _forces
 from biomassfe.fem.kernels import kinematics as _kin
 from biomassfe.fem.kernels.mass import lumped_mass
-from biomassfe.fem.kernels.patches import PatchSums, pair_cells
+from constitutive.base import PointError
 from meshes import TriMesh
 
+from .anti_locking import ANTI_LOCKING
 from .damping import KineticEnergyStop, bulk_viscosity
 from .outlets import Pressure, SinkLine
 from .stability import SolverError, effective_viscosity, first_nonfinite, stable_time_step
@@ -74,21 +64,21 @@ from .walls import (
     side_friction_forces,
 )
 
-_VOLUMETRIC = ("patch", "nodal", "cell")
 #: the parts of a step timed in ``Solver.timings`` (the rest of the stage time -- outlets,
 #: snapshots, records, hooks such as remeshing -- is ``Solver.wall_clock`` minus their sum)
 TIMED_PARTS = ("velocity update and contact", "kinematics", "constitutive update",
                "internal forces", "time step")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SolverOptions:
     """Numerical options (SI).
 
     Attributes:
         safety: fraction of the element-wise critical step used (stability.py), in (0, 1].
-        volumetric: the anti-locking treatment: "patch" (mean dilatation over triangle pairs,
-            the default), "nodal" (averaged over node stars) or "cell" (plain triangles).
+        volumetric: the anti-locking treatment (:mod:`biomassfe.solver.anti_locking`):
+            "patch" (mean dilatation over triangle pairs, the default), "nodal" (averaged over
+            node stars) or "cell" (plain triangles).
         bulk_viscosity: ``(b1, b2)`` linear and quadratic coefficients (damping.py).
         depth: m, out-of-plane thickness of plane-strain slices (masses and forces per slice).
         dt: s, a fixed step instead of the stable one (verification of the stability limit).
@@ -143,9 +133,9 @@ class SolverOptions:
     def __post_init__(self):
         if not (0.0 < self.safety <= 1.0):
             raise ValueError(f"SolverOptions.safety = {self.safety!r}; allowed: (0, 1]")
-        if self.volumetric not in _VOLUMETRIC:
+        if self.volumetric not in ANTI_LOCKING:
             raise ValueError(f"SolverOptions.volumetric = {self.volumetric!r}; allowed: "
-                             f"{_VOLUMETRIC}")
+                             f"{tuple(ANTI_LOCKING)}")
         if self.depth <= 0:
             raise ValueError(f"SolverOptions.depth = {self.depth!r}; allowed: (0, inf) m")
         if self.dt is not None and not self.dt > 0:
@@ -155,7 +145,7 @@ class SolverOptions:
                              "or (0, 1]")
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Stage:
     """One stage of a run (settle, open, discharge, ...).
 
@@ -200,20 +190,32 @@ def _as_cell_array(value, centroids: np.ndarray, tail: tuple[int, ...]) -> np.nd
     return np.ascontiguousarray(np.broadcast_to(arr, (n, *tail)), dtype=float).copy()
 
 
-@dataclass
-class _Snapshot:
+@dataclass(frozen=True, kw_only=True)
+class Snapshot:
+    """A copy of the solver's state at one step, on this rank (what a checkpoint writes).
+
+    Attributes:
+        step, t, dt, dt_prev: the step count, the time (s), the next and the last time step (s).
+        discharged: kg booked by the outlets so far.
+        x, v: node coordinates (m) and half-step velocities (m/s), local node order.
+        state: the plugin state of the active cells.
+        cells, cell_gid, cell_mass: their connectivity (local nodes), global numbers and fixed
+            masses (kg).
+        walls: each wall's ``state()`` (its displacement), in ``Solver.walls`` order.
+    """
+
     step: int
     t: float
-    x: np.ndarray
-    v: np.ndarray
-    state: Any
     dt: float
     dt_prev: float
     discharged: float
+    x: np.ndarray
+    v: np.ndarray
+    state: Any
     cells: np.ndarray
     cell_gid: np.ndarray
     cell_mass: np.ndarray
-    walls: list = field(default_factory=list)
+    walls: tuple = ()
 
 
 class Solver:
@@ -275,7 +277,7 @@ class Solver:
         self._mobile = np.array([0.0 if f else 1.0 for f in self.options.ale_fixed])
         self.dt_prev = 0.0
         self.dt0 = None
-        self._snapshot = None
+        self._last_good: Snapshot | None = None
         self._last_progress = time.perf_counter()
         self._wall_clock = 0.0
         self._cell_steps = 0
@@ -332,23 +334,43 @@ class Solver:
         self._load_facets = [dm.facets_tagged(*ld.tags) for ld in self.loads]
         edges = TriMesh.edge_lengths(dm.trimesh) if dm.trimesh.n_cells else np.ones(1)
         self.h_median = float(np.median(edges))
-        if self.options.volumetric != "patch":
-            self._patch_global = None
-        elif patches is not None:
-            self._patch_global = np.asarray(patches, dtype=np.int64)
-        else:
-            self._patch_global = pair_cells(dm.trimesh.cells, dm.trimesh.points)
-        self._build_patches()
+        self._volumetric = ANTI_LOCKING[self.options.volumetric](dm.trimesh, patches)
+        self._localize_volumetric()
         self._update_mass()
         self._internal_force()
         self.dt = self._stable_dt()
         self._take_snapshot()
 
-    def _rebuild(self, dm, state, velocity, cell_mass) -> None:
-        """Continue on a new mesh (remeshing, restart): state, velocity and cell masses in
-        the new TriMesh's numbering."""
-        self._setup(dm, state, velocity, cell_mass)
+    def rebuild(self, dmesh, *, state, velocity, cell_mass) -> None:
+        """Continue the run on a new mesh (remeshing; collective): ``dmesh`` a
+        :class:`~biomassfe.fem.distributed.DistributedMesh` of it; the plugin ``state``, the
+        nodal ``velocity`` and the ``cell_mass`` in its TriMesh's numbering. Time, step,
+        walls, fixes, loads, sinks and history carry over; the anti-locking patches are found
+        again on the new mesh."""
+        self._setup(dmesh, state, velocity, cell_mass)
         self.remeshes += 1
+
+    def restore(self, *, time: float, step: int, dt: float, dt_prev: float, dt0: float | None,
+                discharged: float, dilute: float, remeshes: int, history: list[dict],
+                wall_states: dict, dilatation_rate: np.ndarray) -> None:
+        """Go on with a run saved earlier (a restart): its clock, time steps (``dt0``: its
+        first), booked masses, remesh count and history, the state of each wall named in
+        ``wall_states``, and the averaged dilatation rate of its last step (per cell in the
+        TriMesh's numbering; it sets the bulk viscosity); then the forces at ``time``."""
+        self.t = float(time)
+        self.step = int(step)
+        self.dt = float(dt)
+        self.dt_prev = float(dt_prev)
+        self.dt0 = dt0
+        self.discharged = float(discharged)
+        self.history = list(history)
+        self.remeshes = int(remeshes)
+        self.dilute = float(dilute)
+        for w in self.walls:
+            if w.name in wall_states:
+                w.restore(wall_states[w.name])
+        self._theta[:] = np.asarray(dilatation_rate)[self.cell_gid]
+        self._internal_force()
 
     # ------------------------------------------------------------------ set-up helpers
     def _alloc(self, nc: int) -> None:
@@ -365,32 +387,9 @@ class Solver:
         self._mean_own = np.zeros(nc)
         self.q = np.zeros(nc)
 
-    def _build_patches(self) -> None:
-        """(Re)build the patch sums for the current cells (collective)."""
-        self._patches = (PatchSums(self.comm, self._patch_global[self.cell_gid])
-                         if self._patch_global is not None else None)
-
-    def _volumetric_mean(self, weights: np.ndarray, values: np.ndarray,
-                         out: np.ndarray | None = None) -> np.ndarray:
-        """The anti-locking average of a cell field (volume weighted); the field itself for
-        ``volumetric="cell"``."""
-        mode = self.options.volumetric
-        if mode == "patch":
-            return self._patches.cell_means(weights, values, out)
-        elif mode == "nodal":
-            c2 = np.stack([weights, weights * values], axis=1)
-            nodal = self._nodal_sum(c2)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                pn = np.where(nodal[:, 0] > 0, nodal[:, 1] / nodal[:, 0], 0.0)
-            res = np.zeros(len(values)) if out is None else out
-            _kin.nodes_to_cell_mean(self.cells, pn, res)
-            return res
-        else:
-            res = values
-        if out is None:
-            return np.array(res, dtype=float)
-        out[:] = res
-        return out
+    def _localize_volumetric(self) -> None:
+        """Let the anti-locking treatment follow the current cells (collective)."""
+        self._volumetric.localize(self.comm, self.cells, self.cell_gid, self._nodal_sum)
 
     def _select(self, fx: Fix) -> np.ndarray:
         dm = self.dmesh
@@ -421,8 +420,8 @@ class Solver:
                              "nodes")
         if self.comm.size > 1:
             raise NotImplementedError("periodic strips run serially only")
-        loc = self.dmesh._local_of_gid
-        return np.stack([loc[left], loc[right]], axis=1)
+        dm = self.dmesh  # serial: every node is local
+        return np.stack([dm.local_nodes(left), dm.local_nodes(right)], axis=1)
 
     def _combine_pairs(self, arr: np.ndarray) -> None:
         if self._pairs is None:
@@ -478,16 +477,26 @@ class Solver:
     def patch_mean(self, values: np.ndarray) -> np.ndarray:
         """Volume-weighted mean of a cell field over each cell's anti-locking patch (the field
         itself unless ``volumetric="patch"``): where the patch pressure is represented."""
-        if self.options.volumetric != "patch":
-            return np.asarray(values, dtype=float)
-        return self._patches.cell_means(self.volume, np.asarray(values, dtype=float))
+        return self._volumetric.patch_mean(self.volume, values)
+
+    def patch_ids(self, cell_gid: np.ndarray | None = None) -> np.ndarray | None:
+        """The global anti-locking patch of the cells ``cell_gid`` (global cell numbers of this
+        mesh; default the active cells of this rank), or None unless ``volumetric="patch"``: a
+        restart keeps the patches of the run it continues."""
+        return self._volumetric.patch_ids(self.cell_gid if cell_gid is None else cell_gid)
+
+    @property
+    def dilatation_rate(self) -> np.ndarray:
+        """The averaged volumetric strain rate of each cell over the last step, 1/s (the
+        dilatation the plugin saw; it sets the bulk viscosity)."""
+        return self._theta
 
     def mean_stress(self) -> np.ndarray:
         """The mean stress ``tr(sigma)/3`` per cell that is in equilibrium with the nodal forces,
         Pa, tension positive: the cell's own for ``volumetric="cell"``, the patch or nodal
         average (module docstring) otherwise (without the bulk viscosity)."""
         mean = np.trace(self.state.stress, axis1=1, axis2=2) / 3.0
-        return self._volumetric_mean(self.volume, mean)
+        return self._volumetric.mean(self.volume, mean)
 
     def equilibrium_stress(self) -> np.ndarray:
         """``(cells, 3, 3)`` Cauchy stress in equilibrium with the nodal forces: the model's
@@ -553,8 +562,7 @@ class Solver:
             rho = self.cell_mass / np.where(self.volume > 0.0, self.volume, np.inf)
             self.q = bulk_viscosity(rho, self.altitude, self._wave, self._theta, b1, b2)
             mean = mean - self.q
-        if opts.volumetric != "cell":
-            mean = self._volumetric_mean(self.volume, mean, self._mean)
+        mean = self._volumetric.mean(self.volume, mean, self._mean)
         f = self.f
         f[:] = 0.0
         for ld, facets in zip(self.loads, self._load_facets, strict=True):
@@ -702,11 +710,7 @@ class Solver:
             self.step += 1
             return
         D = self.D
-        if self.options.volumetric != "cell":
-            self._volumetric_mean(self._vol_mid, self._trace, self._theta)
-            _kin.replace_dilatation(D, self._theta)
-        else:
-            self._theta[:] = self._trace
+        self._volumetric.average_dilatation(D, self._vol_mid, self._trace, self._theta)
         t2 = clock()
         timings["kinematics"] += t2 - t1
         self._model_error = None
@@ -740,10 +744,9 @@ class Solver:
             return
         if exc is None:
             raise self._error("another rank's material update failed (see its message)")
-        m = re.search(r"point (\d+)", str(exc))
         where = None
-        if m and int(m.group(1)) < self.n_cells:
-            where = self.centroid[int(m.group(1))].tolist()
+        if isinstance(exc, PointError) and 0 <= exc.point < self.n_cells:
+            where = self.centroid[exc.point].tolist()
         raise self._error(f"material update failed: {exc}", where=where,
                           cause="an unstable step, a cell in tension the model cannot carry, or "
                           "a strain increment beyond the model's range") from exc
@@ -795,7 +798,7 @@ class Solver:
         self.dolfinx_cell = self.dolfinx_cell[keep]
         self.cell_mass = self.cell_mass[keep]
         self.state = self.state.take(keep)
-        self._build_patches()
+        self._localize_volumetric()
         theta = self._theta[keep]
         self._alloc(len(self.cells))
         self._theta[:] = theta
@@ -902,22 +905,32 @@ class Solver:
         return self._wall_clock / max(self._cell_steps, 1)
 
     # ------------------------------------------------------------------ snapshots
-    def _take_snapshot(self) -> None:
-        self._snapshot = _Snapshot(
+    def snapshot(self) -> Snapshot:
+        """A copy of the current state (this rank)."""
+        return Snapshot(
             step=self.step, t=self.t, x=self.x.copy(), v=self.v.copy(),
             state=self.state.copy(), dt=self.dt, dt_prev=self.dt_prev,
             discharged=self.discharged, cells=self.cells.copy(),
             cell_gid=self.cell_gid.copy(), cell_mass=self.cell_mass.copy(),
-            walls=[w.state() for w in self.walls])
+            walls=tuple(w.state() for w in self.walls))
+
+    @property
+    def last_good(self) -> Snapshot | None:
+        """The snapshot kept every ``SolverOptions.snapshot_every`` steps (and after each set-up
+        on a mesh): what a failure writes to ``failure_path``."""
+        return self._last_good
+
+    def _take_snapshot(self) -> None:
+        self._last_good = self.snapshot()
 
     def _write_failure_state(self) -> str | None:
         path = self.options.failure_path
-        if path is None or self._snapshot is None:
+        if path is None or self._last_good is None:
             return None
         from .checkpoint import save_snapshot
 
         try:
-            save_snapshot(self, self._snapshot, path)
+            save_snapshot(self, self._last_good, path)
         except Exception as exc:  # never hide the original failure
             print(f"could not write the last good state: {exc}", file=sys.stderr)
             return None

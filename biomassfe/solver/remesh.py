@@ -10,14 +10,16 @@ domain is meshed again and the run goes on on the new mesh:
    edge nobody tagged -- e.g. exposed by removed cells -- becomes ``free_surface``), and mesh
    its boundary again with :func:`meshes.remesh` (every boundary vertex is kept, so the domain is
    the same up to ``simplify_tol``);
-3. transfer (:mod:`biomassfe.fem.kernels.transfer`): each new cell takes the volume-weighted mean of
-   the old cells it overlaps (exact intersection volumes) -- stresses, internal variables,
-   the solid fraction ``1/(1+e)`` and the density of the fixed cell masses, so the raw mass
-   is kept to round-off where the new mesh fills the old domain; node velocities are
-   interpolated linearly. With ``conserve_mass`` what remains (the area a boundary
-   simplification or a cut fold changed) is closed by one global factor, reported as the
-   transfer's mass error;
-4. redistribute the new mesh over the ranks and rebuild the solver's arrays in place.
+3. transfer (:mod:`biomassfe.fem.kernels.transfer`), each state array as the model declares it
+   (:class:`constitutive.base.Variable`): each new cell takes the volume-weighted mean of the
+   old cells it overlaps (exact intersection volumes) -- stresses, internal variables, the
+   solid fraction ``1/(1+e)`` and the density of the fixed cell masses, so the raw mass is
+   kept to round-off where the new mesh fills the old domain; flags go by majority, diagnostic
+   counters start from zero; node velocities are interpolated linearly. With
+   ``conserve_mass`` what remains (the area a boundary simplification or a cut fold changed)
+   is closed by one global factor, reported as the transfer's mass error;
+4. redistribute the new mesh over the ranks and continue on it (:meth:`Solver.rebuild
+   <biomassfe.solver.explicit.Solver.rebuild>`).
 
 Walls, fixes (re-selected by their tags, ``where`` predicates on the current coordinates),
 loads, sinks, time, step, discharged mass and history carry over.
@@ -121,7 +123,7 @@ def unpinch(mesh: TriMesh) -> TriMesh:
                    mesh.h, mesh.refine)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class RemeshReport:
     """One remesh: when, sizes, and the transfer's mass error before any correction."""
 
@@ -329,7 +331,7 @@ def separate_loops(polys: list, tags: list, gap: float) -> tuple[list, list]:
     material that has come off (under :data:`CRUMB_SHARE` of the other's area: it goes; the
     remesh's mass correction keeps the total). Of two bodies of material that come close (the
     deposit on a ramp and what is left in the box) the smaller gives up the vertices that reach
-    into the other or within ``gap`` of it (:func:`_part`): dropping it whole had removed half
+    into the other or within ``gap`` of it (:func:`_part`): dropping it whole could remove half
     the material at once. Loops that keep apart are left alone."""
     polys, tags = list(polys), list(tags)
     changed = True
@@ -406,8 +408,8 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
     cell thinner than this, boundary features thinner than it are cut off
     (:func:`clean_loop`); ``simplify_tol`` in m and ``smoothing`` (gmsh smoothing passes), see
     :func:`meshes.mesh_polygon`. ``local_mass``: keep the mass cell by cell
-    (``conservative="local"`` of :func:`~biomassfe.fem.kernels.transfer.transfer_cell_state`: each old
-    cell's mass goes to the new cells overlapping it) instead of by one global factor.
+    (``conservative="local"`` of :func:`~biomassfe.fem.kernels.transfer.transfer_cell_state`:
+    each old cell's mass goes to the new cells overlapping it) instead of by one global factor.
     """
     from biomassfe.fem.distributed import DistributedMesh
 
@@ -466,8 +468,9 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
     from constitutive import State
 
     state = State(**{nm: np.asarray(cells_new[nm]) for nm in names})
-    solver._rebuild(DistributedMesh(new, comm), state, v_new, mass_new)
-    return RemeshReport(solver.step, solver.t, int(n_before), new.n_cells, m_before, m_after)
+    solver.rebuild(DistributedMesh(new, comm), state=state, velocity=v_new, cell_mass=mass_new)
+    return RemeshReport(step=solver.step, time=solver.t, cells_before=int(n_before),
+                        cells_after=new.n_cells, mass_before=m_before, mass_transferred=m_after)
 
 
 def min_angle(solver) -> float:
@@ -478,7 +481,7 @@ def min_angle(solver) -> float:
     return float(solver.dmesh.allreduce(local, "min"))
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Remesher:
     """A hook for :meth:`Solver.run`: remesh when cells get too distorted.
 
@@ -531,9 +534,11 @@ class Remesher:
     reports: list = field(default_factory=list)
     failures: list = field(default_factory=list)
     seconds: float = 0.0
-    _last: int = 0
-    _fresh: float = 180.0
-    _retry_at: int = 0
+    # step of the last remesh (or failed try), smallest angle of the last fresh mesh, and the
+    # step before which a failed remesh is not tried again
+    _last: int = field(default=0, init=False, repr=False)
+    _fresh: float = field(default=180.0, init=False, repr=False)
+    _retry_at: int = field(default=0, init=False, repr=False)
 
     def __call__(self, solver) -> None:
         due = self.every is not None and solver.step - self._last >= self.every

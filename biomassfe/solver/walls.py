@@ -51,7 +51,7 @@ def _value(v: Value, t: float) -> float | None:
     return float(v(t)) if callable(v) else float(v)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class RigidWall:
     """A rigid straight wall.
 
@@ -76,8 +76,8 @@ class RigidWall:
     t0: float = 0.0
     open_at: float | None = None
     capture: float | None = None
-    _offset: np.ndarray = field(default_factory=lambda: np.zeros(2), repr=False)
-    _t_offset: float = field(default=0.0, repr=False)
+    _offset: np.ndarray = field(default_factory=lambda: np.zeros(2), init=False, repr=False)
+    _t_offset: float = field(default=0.0, init=False, repr=False)
 
     def __post_init__(self):
         if not (0.0 <= self.friction_deg < 90.0):
@@ -249,7 +249,7 @@ def prescribe_velocity(v, nodes, set_x, vx, set_y, vy, mass, owned, impulse):
         v[a, 1] += dy
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Fix:
     """Prescribed velocity components on the nodes of tagged facets (or a node predicate).
 

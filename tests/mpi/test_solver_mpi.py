@@ -68,10 +68,11 @@ def test_footing_on_frictional_floor_matches_serial():
 
     def build(comm):
         s = Solver(mesh, model, void_ratio=1.0, gravity=(2.0, -9.81), comm=comm,
-                   walls=[RigidWall(Wall((-1, 0), (1, 0)), name="floor", friction_deg=25.0)],
-                   fixes=[Fix(("lid",), y=-0.05, name="footing")])
+                   walls=[RigidWall(segment=Wall((-1, 0), (1, 0)), name="floor",
+                                    friction_deg=25.0)],
+                   fixes=[Fix(tags=("lid",), y=-0.05, name="footing")])
         assert s.total_mass() == pytest.approx(1000.0 * 0.08, rel=1e-12)
-        return s.run(Stage("press", 0.05, damping=0.1))
+        return s.run(Stage(name="press", duration=0.05, damping=0.1))
 
     _compare(build)
 
@@ -84,12 +85,12 @@ def test_axisymmetric_hypoplastic_with_surcharge_and_sink_matches_serial():
     def build(comm):
         s = Solver(mesh, model, void_ratio=1.0, stress=-100.0 * np.eye(3), comm=comm,
                    gravity=(0.0, -9.81),
-                   fixes=[Fix(("axis",), x=0.0, name="axis")],
-                   walls=[RigidWall(Wall((0.1, -1.0), (0.1, 1.0)), name="wall",
+                   fixes=[Fix(tags=("axis",), x=0.0, name="axis")],
+                   walls=[RigidWall(segment=Wall((0.1, -1.0), (0.1, 1.0)), name="wall",
                                     friction_deg=15.0)],
                    loads=[Pressure(("lid",), 500.0, name="surcharge")],
                    sinks=[SinkLine((0.0, -0.005))])
-        return s.run(Stage("fall", 0.08))
+        return s.run(Stage(name="fall", duration=0.08))
 
     serial = _compare(build)
     assert serial[4] > 0.0  # the sink removed cells and booked their mass
@@ -104,20 +105,21 @@ def test_checkpoint_from_two_ranks_restarts_on_one(tmp_path_factory):
     model = constitutive.get("hypoplastic", "pine-as-ground")
 
     def bodies():
-        return dict(walls=[RigidWall(Wall((-1, 0), (1, 0)), name="floor", friction_deg=15.0)],
-                    fixes=[Fix(("left", "right"), x=0.0, name="sides")])
+        return dict(walls=[RigidWall(segment=Wall((-1, 0), (1, 0)), name="floor",
+                                     friction_deg=15.0)],
+                    fixes=[Fix(tags=("left", "right"), x=0.0, name="sides")])
 
     path = comm.bcast(str(tmp_path_factory.mktemp("ck") / "ck.npz") if comm.rank == 0
                       else None, root=0)
     a = Solver(mesh, model, void_ratio=1.0, stress=-100.0 * np.eye(3), gravity=(0, -9.81),
                comm=comm, **bodies())
-    a.run(Stage("first", 0.01))
+    a.run(Stage(name="first", duration=0.01))
     save_checkpoint(a, path)
-    a.run(Stage("second", 0.01))
+    a.run(Stage(name="second", duration=0.01))
     xa = a.dmesh.gather_nodes(a.x)
     if comm.rank == 0:
         b = restart(path, model, comm=MPI.COMM_SELF, **bodies())
-        b.run(Stage("second", 0.01))
+        b.run(Stage(name="second", duration=0.01))
         assert b.step == a.step
         np.testing.assert_allclose(b.dmesh.gather_nodes(b.x), xa, atol=1e-12)
 
@@ -129,12 +131,12 @@ def test_remeshing_on_two_ranks_keeps_the_mass():
                     ["base", "right", "free_surface", "left"], 0.01)
     model = constitutive.get("hypoplastic", "pine-as-ground")
     s = Solver(mesh, model, void_ratio=1.0, stress=-100.0 * np.eye(3), gravity=(0, -9.81),
-               walls=[RigidWall(Wall((-1, 0), (1, 0)), name="floor", friction_deg=15.0)])
-    s.run(Stage("slump", 0.02))
+               walls=[RigidWall(segment=Wall((-1, 0), (1, 0)), name="floor", friction_deg=15.0)])
+    s.run(Stage(name="slump", duration=0.02))
     m0 = s.total_mass()
     for _ in range(3):
         report = remesh(s, 0.008, conserve_mass=False)
         assert abs(report.mass_error) < 1e-3
-        s.run(Stage("slump", 0.01))
+        s.run(Stage(name="slump", duration=0.01))
     assert abs(s.total_mass() / m0 - 1.0) < 3e-3
     assert s.remeshes == 3 and np.all(np.isfinite(s.state.stress))

@@ -43,10 +43,10 @@ def run_folder(tmp_path_factory):
     mesh = meshes.column(2 * HALF_WIDTH, HEIGHT, 0.01, half=True, floor_extent=0.1)
     s = Solver(mesh, constitutive.get("linear_elastic", "linear-elastic-verification"),
                void_ratio=1.0, gravity=(0.0, -9.81),
-               fixes=[Fix(("symmetry",), x=0.0, name="symmetry")],
-               walls=[RigidWall(mesh.walls["base"], name="floor")],
+               fixes=[Fix(tags=("symmetry",), x=0.0, name="symmetry")],
+               walls=[RigidWall(segment=mesh.walls["base"], name="floor")],
                sinks=[SinkLine((0.0, CUT), normal=(0.0, -1.0), start=0.004)])
-    s.run(Stage("fall", 0.006), hooks=[FieldWriter(folder, every=0.005)])
+    s.run(Stage(name="fall", duration=0.006), hooks=[FieldWriter(folder, every=0.005)])
     return folder
 
 

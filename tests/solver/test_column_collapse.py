@@ -9,9 +9,9 @@ the last fresh mesh, which a sharp front can force below 15 deg), in the mass te
 100 steps.
 
 * Remeshing: over the first 0.15 s (20+ remeshes) the mass transferred by the remeshes drifts
-  by less than 0.5 % (no conserving correction applied) and the run
-  does not fail. Measured: 0.015 % over 30 remeshes; 0.66 % over 25 on one machine before the
-  boundary simplification had its area budget (every chord cut area off the convex front).
+  by less than 0.5 % (no conserving correction applied) and the run does not fail. Measured:
+  0.015 % over 30 remeshes (the area budget of the boundary simplification keeps the chords
+  from cutting area off the convex front).
 * Runout: Lube, Huppert, Sparks & Freundt (2005, Phys. Rev. E 72, 041301), two-dimensional
   collapses of sands and other dry granular materials on a horizontal base:
   ``(L_inf - L0) / L0 = 1.2 a`` for ``a < 1.8``, and the top of the column does not move for
@@ -21,13 +21,11 @@ the last fresh mesh, which a sharp front can force below 15 deg), in the mass te
   base. Tolerance 30 % (the scatter of their data and the material dependence reported by
   Balmforth & Kerswell 2005). Measured with h = 4 mm, remeshing on distortion checked
   every 20 steps: 0.61 at a = 0.5 (13 remeshes) and 1.17 at a = 1 (19 remeshes). The front
-  depends on the remeshing: before the area budget of the boundary simplification 0.57 and
-  1.18 on the same machine, 0.50 and 1.24 on another, where checking every 10 steps gave
-  0.61 and 1.26 and remeshing every 100 steps as well 1.22 at a = 1 (1.20 with h = 3 mm).
-  The top stays at H0 for a = 0.5 and sinks by 8-10 % at a = 1, close to their transition
-  at 1.15. The runout is frictional: the glass beads above (mu_s = 0.38) on the same rough
-  base run out to 1.88 L0 at a = 1, about 1.2 a x 0.60 / 0.38, as a friction-controlled
-  spreading predicts.
+  depends on the remeshing by a few per cent (checking every 10 steps: 0.61 and 1.26;
+  remeshing every 100 steps as well: 1.22 at a = 1, 1.20 with h = 3 mm). The top stays at H0
+  for a = 0.5 and sinks by 8-10 % at a = 1, close to their transition at 1.15. The runout is
+  frictional: the glass beads above (mu_s = 0.38) on the same rough base run out to 1.88 L0 at
+  a = 1, about 1.2 a x 0.60 / 0.38, as a friction-controlled spreading predicts.
 """
 
 from __future__ import annotations
@@ -70,14 +68,14 @@ def column_solver(aspect: float, h: float, model=None, rough_base: bool = False)
         return s
 
     if rough_base:
-        floor = RigidWall(mesh.walls["base"], name="floor", no_slip=True)
+        floor = RigidWall(segment=mesh.walls["base"], name="floor", no_slip=True)
     else:
-        floor = RigidWall(mesh.walls["base"], name="floor",
+        floor = RigidWall(segment=mesh.walls["base"], name="floor",
                           friction_deg=math.degrees(math.atan(model.params.mu_s)))
     s = Solver(mesh, model, void_ratio=e0, stress=geostatic, gravity=(0.0, -G),
-               fixes=[Fix(("symmetry",), x=0.0, name="symmetry")],
-               walls=[floor, RigidWall(mesh.walls["right"], name="right")])
-    s.run(Stage("settle", 0.05, damping=0.7))
+               fixes=[Fix(tags=("symmetry",), x=0.0, name="symmetry")],
+               walls=[floor, RigidWall(segment=mesh.walls["right"], name="right")])
+    s.run(Stage(name="settle", duration=0.05, damping=0.7))
     return s
 
 
@@ -85,7 +83,7 @@ def test_remeshing_keeps_the_mass():
     s = column_solver(1.0, 0.005)
     mass0 = s.total_mass()
     remesher = Remesher(min_angle_deg=15.0, every=100, check_every=10, conserve_mass=False)
-    s.run(Stage("collapse", 0.15, release=("right",)), hooks=[remesher])
+    s.run(Stage(name="collapse", duration=0.15, release=("right",)), hooks=[remesher])
     assert remesher.count >= 20
     assert abs(s.total_mass() / mass0 - 1.0) < 0.005
     assert s.x[s.active, 0].max() > 1.5 * L0  # it did collapse
@@ -97,7 +95,7 @@ def test_runout_follows_the_lube_scaling(aspect):
     s = column_solver(aspect, 0.004, model=sand(), rough_base=True)
     mass0 = s.total_mass()
     remesher = Remesher(min_angle_deg=15.0, check_every=20)  # on distortion only
-    s.run(Stage("collapse", 1.0, release=("right",),
+    s.run(Stage(name="collapse", duration=1.0, release=("right",),
                 stop=KineticEnergyStop(1e-3, min_time=0.3)), hooks=[remesher])
     assert s.t < 1.0, "the deposit did not come to rest"
     x = s.x[s.active]

@@ -50,12 +50,12 @@ def test_bar_fundamental_mode_gives_p_wave_speed(make_rectangle, elastic, volume
         return np.stack([v0 * np.sin(0.5 * np.pi * x[:, 0] / L), 0.0 * x[:, 0]], axis=1)
 
     s = Solver(mesh, elastic, void_ratio=E0, velocity=mode,
-               fixes=[Fix(("left",), x=0.0, name="clamp"),
+               fixes=[Fix(tags=("left",), x=0.0, name="clamp"),
                       Fix(where=everywhere, y=0.0, name="uniaxial")],
                options=SolverOptions(volumetric=volumetric, bulk_viscosity=(0.0, 0.0)))
     tip = np.flatnonzero(np.isclose(s.x0[:, 0], L))
     ts, vs = [], []
-    for _ in s.steps(Stage("free vibration", 3.0 * 4.0 * L / c)):
+    for _ in s.steps(Stage(name="free vibration", duration=3.0 * 4.0 * L / c)):
         ts.append(s.t - 0.5 * s.dt_prev)  # the velocities are at half steps
         vs.append(s.v[tip, 0].mean())
     ts, vs = np.array(ts), np.array(vs)
@@ -103,7 +103,7 @@ def _grows(mesh, model, dt, volumetric, steps=600) -> bool:
                options=SolverOptions(dt=dt, volumetric=volumetric, bulk_viscosity=(0.0, 0.0)))
     ke0 = s.kinetic_energy()
     try:
-        s.run(Stage("free", steps * dt * (1 + 1e-9)))
+        s.run(Stage(name="free", duration=steps * dt * (1 + 1e-9)))
     except SolverError:
         return True
     return s.kinetic_energy() > 1e4 * ke0

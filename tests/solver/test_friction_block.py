@@ -39,10 +39,10 @@ def _slide(make_rectangle, theta_deg, phi_deg, duration=0.5):
     th = math.radians(theta_deg)
     s = Solver(mesh, model, void_ratio=1.0, stress=_geostatic(th),
                gravity=(G * math.sin(th), -G * math.cos(th)),
-               walls=[RigidWall(Wall((-10.0, 0.0), (10.0, 0.0)), name="floor",
+               walls=[RigidWall(segment=Wall((-10.0, 0.0), (10.0, 0.0)), name="floor",
                                 friction_deg=phi_deg)])
     ts, xs = [], []
-    for _ in s.steps(Stage("slide", duration)):
+    for _ in s.steps(Stage(name="slide", duration=duration)):
         ts.append(s.t)
         xs.append(np.sum(s.mass * s.x[:, 0]) / s.mass.sum())
     return np.array(ts), np.array(xs)

@@ -29,10 +29,10 @@ def test_settled_column_carries_its_weight(volumetric):
     e0 = 1.0
     rho0 = model.params.particle_density / (1.0 + e0)
     s = Solver(mesh, model, void_ratio=e0,
-               fixes=[Fix(("left", "right"), x=0.0, name="sides")],
-               walls=[RigidWall(mesh.walls["base"], name="base")],
+               fixes=[Fix(tags=("left", "right"), x=0.0, name="sides")],
+               walls=[RigidWall(segment=mesh.walls["base"], name="base")],
                options=SolverOptions(volumetric=volumetric))
-    s.run(Stage("settle", 3.0, damping=0.7, gravity=(0.0, -G), gravity_ramp=0.2,
+    s.run(Stage(name="settle", duration=3.0, damping=0.7, gravity=(0.0, -G), gravity_ramp=0.2,
                 stop=KineticEnergyStop(1e-12, min_time=0.5)))
     depth0 = height - s.x0[s.cells][:, :, 1].mean(axis=1)
     syy = s.patch_mean(s.equilibrium_stress()[:, 1, 1])
@@ -56,10 +56,11 @@ def test_axisymmetric_cylinder_under_gravity_and_surcharge():
     e0 = 1.0
     rho0 = model.params.particle_density / (1.0 + e0)
     s = Solver(mesh, model, void_ratio=e0,
-               fixes=[Fix(("axis",), x=0.0, name="axis"), Fix(("wall",), x=0.0, name="wall"),
-                      Fix(("base",), y=0.0, name="base")],
+               fixes=[Fix(tags=("axis",), x=0.0, name="axis"),
+                      Fix(tags=("wall",), x=0.0, name="wall"),
+                      Fix(tags=("base",), y=0.0, name="base")],
                loads=[Pressure(("lid",), q, name="surcharge")])
-    s.run(Stage("settle", 3.0, damping=0.7, gravity=(0.0, -G), gravity_ramp=0.2,
+    s.run(Stage(name="settle", duration=3.0, damping=0.7, gravity=(0.0, -G), gravity_ramp=0.2,
                 stop=KineticEnergyStop(1e-12, min_time=0.5)))
     depth0 = height - s.x0[s.cells][:, :, 1].mean(axis=1)
     szz = s.patch_mean(s.equilibrium_stress()[:, 1, 1])

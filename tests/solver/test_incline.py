@@ -78,14 +78,14 @@ def test_layer_reaches_the_bagnold_profile():
 
     s = Solver(periodic_strip(width, DEPTH, nx, ny), model, void_ratio=e0, stress=isotropic,
                gravity=(G * math.sin(th), -G * math.cos(th)),
-               fixes=[Fix(("base",), x=0.0, y=0.0, name="rough base"),
+               fixes=[Fix(tags=("base",), x=0.0, y=0.0, name="rough base"),
                       Fix(where=lambda x: np.ones(len(x), dtype=bool), x=0.0, name="gate")],
                options=SolverOptions(periodic=width, ale_fixed=(True, False)))
-    s.run(Stage("settle", 0.05, damping=0.7))
+    s.run(Stage(name="settle", duration=0.05, damping=0.7))
     column = np.flatnonzero(np.isclose(s.x0[:, 0], 0.0))
     column = column[np.argsort(s.x0[column, 1])]
     surface = []
-    for _ in s.steps(Stage("flow", 0.05, release=("gate",))):
+    for _ in s.steps(Stage(name="flow", duration=0.05, release=("gate",))):
         surface.append((s.t, s.v[column[-1], 0]))
     surface = np.array(surface)
     y, v = s.x[column, 1], s.v[column, 0]

@@ -44,13 +44,14 @@ def test_fe_oedometer_matches_the_element_lab():
     mesh = meshes.oedometer(RADIUS, HEIGHT, 0.005)
     assert mesh.axisymmetric
     s = Solver(mesh, model, void_ratio=E0, stress=-P0 * np.eye(3),
-               fixes=[Fix(("axis",), x=0.0, name="axis"), Fix(("wall",), x=0.0, name="ring"),
-                      Fix(("base",), y=0.0, name="base"), Fix(("lid",), y=lid_velocity,
-                                                             name="lid")],
+               fixes=[Fix(tags=("axis",), x=0.0, name="axis"),
+                      Fix(tags=("wall",), x=0.0, name="ring"),
+                      Fix(tags=("base",), y=0.0, name="base"),
+                      Fix(tags=("lid",), y=lid_velocity, name="lid")],
                options=SolverOptions(record_every=1))
     lid = s.dmesh.nodes_tagged("lid")
     strain, stress = [], []
-    for _ in s.steps(Stage("load", STRAIN / RATE + RAMP / 2)):
+    for _ in s.steps(Stage(name="load", duration=STRAIN / RATE + RAMP / 2)):
         if s.step % 10 == 0:
             strain.append((HEIGHT - s.x[lid, 1].mean()) / HEIGHT)
             stress.append(s.reactions["lid"][1] / (math.pi * RADIUS**2))  # force on the lid

@@ -47,12 +47,12 @@ def settlement(t):
 def limit_pressure(mesh, volumetric, final_settlement=0.06):
     model = constitutive.get("von_mises", "von-mises-verification")
     s = Solver(mesh, model, void_ratio=1.0,
-               fixes=[Fix(("symmetry",), x=0.0, name="symmetry"),
-                      Fix(("right",), x=0.0, name="right"),
-                      Fix(("base",), y=0.0, name="base"),
-                      Fix(("lid",), y=footing_speed, name="footing")],
+               fixes=[Fix(tags=("symmetry",), x=0.0, name="symmetry"),
+                      Fix(tags=("right",), x=0.0, name="right"),
+                      Fix(tags=("base",), y=0.0, name="base"),
+                      Fix(tags=("lid",), y=footing_speed, name="footing")],
                options=SolverOptions(volumetric=volumetric, record_every=20))
-    s.run(Stage("load", (final_settlement + SPEED * RAMP / 2) / SPEED, damping=0.3))
+    s.run(Stage(name="load", duration=(final_settlement + SPEED * RAMP / 2) / SPEED, damping=0.3))
     t = np.array([r["time_s"] for r in s.history])
     p = np.array([r["footing_fy_N"] for r in s.history]) / HALF_WIDTH
     d = np.array([settlement(ti) for ti in t])

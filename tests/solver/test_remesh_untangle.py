@@ -45,8 +45,8 @@ def test_a_loop_touching_another_is_dropped_the_larger_kept():
 
 
 def test_two_bodies_that_touch_are_both_kept_the_smaller_parted():
-    """The deposit on a ramp and what is left in the box came within the gap of each other:
-    dropping the smaller had removed 49 % of the material in one remesh."""
+    """The deposit on a ramp and what is left in the box come within the gap of each other:
+    dropping the smaller would remove 49 % of the material in one remesh."""
     from biomassfe.solver.remesh import _loop_area, _loop_distance, separate_loops
 
     def square(x0, y0, x1, y1, n):  # counter-clockwise, n vertices a side (a mesh's boundary)

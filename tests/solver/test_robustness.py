@@ -26,10 +26,10 @@ def column():
 
 
 def _bodies(mesh):
-    return dict(walls=[RigidWall(mesh.walls["base"], name="base", friction_deg=15.0),
-                       RigidWall(Wall((0.2, 0.1), (-0.2, 0.1)), name="lid",
+    return dict(walls=[RigidWall(segment=mesh.walls["base"], name="base", friction_deg=15.0),
+                       RigidWall(segment=Wall((0.2, 0.1), (-0.2, 0.1)), name="lid",
                                  velocity=(0.0, -0.01))],
-                fixes=[Fix(("left", "right"), x=0.0, name="sides")])
+                fixes=[Fix(tags=("left", "right"), x=0.0, name="sides")])
 
 
 def test_unstable_step_stops_with_location_and_writes_last_good_state(column, tmp_path):
@@ -41,7 +41,7 @@ def test_unstable_step_stops_with_location_and_writes_last_good_state(column, tm
                options=SolverOptions(dt=3.0 * probe.dt, snapshot_every=5,
                                      failure_path=str(path)))
     with pytest.raises(SolverError) as info:
-        s.run(Stage("unstable", 1.0))
+        s.run(Stage(name="unstable", duration=1.0))
     err = info.value
     text = str(err)
     assert "step" in text and "t =" in text and "likely cause" in text
@@ -52,16 +52,36 @@ def test_unstable_step_stops_with_location_and_writes_last_good_state(column, tm
     assert mesh.n_cells == column.n_cells
 
 
+def test_a_failed_material_update_is_located_at_the_cell_of_its_point(column):
+    base = constitutive.get("linear_elastic", "linear-elastic-verification")
+
+    class BreaksAtPointSeven(type(base)):
+        calls = 0
+
+        def update(self, state, D, W, dt):
+            result = super().update(state, D, W, dt)
+            self.calls += 1
+            if self.calls == 3:
+                raise constitutive.UpdateError("breaks at point 7", 7)
+            return result
+
+    s = Solver(column, BreaksAtPointSeven(base.params), void_ratio=1.0, gravity=(0, -9.81))
+    with pytest.raises(SolverError, match="material update failed: breaks at point 7") as info:
+        s.run(Stage(name="fall", duration=1.0))
+    assert info.value.step == 3
+    assert info.value.where == pytest.approx(s.centroid[7].tolist(), abs=0.0)
+
+
 def test_restart_continues_the_run(column, tmp_path):
     model = constitutive.get("hypoplastic", "pine-as-ground")
     a = Solver(column, model, void_ratio=1.0, stress=-100.0 * np.eye(3), gravity=(0, -9.81),
                **_bodies(column))
-    a.run(Stage("first", 0.02))
+    a.run(Stage(name="first", duration=0.02))
     ck = save_checkpoint(a, tmp_path / "ck.npz")
-    a.run(Stage("second", 0.02))
+    a.run(Stage(name="second", duration=0.02))
     b = restart(ck, model, **_bodies(column))
     assert b.t == pytest.approx(0.02 * (1 - 1e-9), abs=1e-9) and b.step < a.step
-    b.run(Stage("second", 0.02))
+    b.run(Stage(name="second", duration=0.02))
     assert b.step == a.step
     ga, gb = a.dmesh.gather_nodes(a.x), b.dmesh.gather_nodes(b.x)
     np.testing.assert_allclose(gb, ga, atol=1e-12)
@@ -74,12 +94,12 @@ def test_restart_continues_the_run(column, tmp_path):
 def test_fields_probes_and_history_are_written(column, tmp_path):
     model = constitutive.get("hypoplastic", "pine-as-ground")
     s = Solver(column, model, void_ratio=1.0, stress=-100.0 * np.eye(3), gravity=(0, -9.81),
-               fixes=[Fix(("left", "right"), x=0.0, name="sides")],
+               fixes=[Fix(tags=("left", "right"), x=0.0, name="sides")],
                sinks=[SinkLine((0.0, -0.01))])
     fields = FieldWriter(tmp_path / "fields", every=0.02)
     probes = ProbeWriter(tmp_path / "probes.csv", {"top": point_probe((0.0, 0.1), "vy"),
                                                    "discharged": lambda s: s.discharged})
-    s.run(Stage("fall", 0.06), hooks=[fields, probes])
+    s.run(Stage(name="fall", duration=0.06), hooks=[fields, probes])
     write_history(s, tmp_path / "history.csv")
     index = json.loads((tmp_path / "fields" / "index.json").read_text())
     assert len(index) >= 3
@@ -102,7 +122,7 @@ def test_step_parts_are_timed_within_the_stage_time(column):
     s = Solver(column, model, void_ratio=1.0, stress=-100.0 * np.eye(3), gravity=(0, -9.81),
                **_bodies(column))
     assert set(s.timings) == set(TIMED_PARTS) and not any(s.timings.values())
-    s.run(Stage("timed", 1.0, max_steps=50))
+    s.run(Stage(name="timed", duration=1.0, max_steps=50))
     parts = np.array([s.timings[k] for k in TIMED_PARTS])
     assert np.all(parts > 0.0)
     assert parts.sum() <= s.wall_clock

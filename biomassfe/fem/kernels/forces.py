@@ -8,8 +8,8 @@ one-point rule, volume ``V`` = ``A depth`` or ``2 pi r_c A``)::
 
 The solver assembles ``f = f_ext - f_int`` by scatter-add into one ``(nodes, 2)`` array.
 Each cell's mean stress may be replaced by another value (``mean``), which is how the
-anti-locking pressure average of :mod:`biomassfe.solver.explicit` and the bulk viscosity enter
-the force without touching the material state.
+anti-locking pressure average of :mod:`biomassfe.solver.anti_locking` and the bulk viscosity
+enter the force without touching the material state.
 """
 
 from __future__ import annotations

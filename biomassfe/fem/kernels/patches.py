@@ -7,7 +7,7 @@ triangles (a mean-dilatation quadrilateral made of a triangle pair, Nagtegaal, P
 is an orthogonal projection (applying it twice changes nothing), so the pressure the material
 model holds and the pressure in the nodal forces agree; averaging over node stars instead
 does not have that property, which starves the free surface of a frictional material of
-pressure (see :mod:`biomassfe.solver.explicit`).
+pressure (see :mod:`biomassfe.solver.anti_locking`).
 
 Pairs are found on the global mesh (so the discretisation does not depend on the number of
 ranks): cells are visited bottom-up, row by row, and each unpaired cell is paired with the
