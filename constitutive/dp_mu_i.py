@@ -128,7 +128,7 @@ class ReturnMappingError(PointError, RuntimeError):
     first point that did not)."""
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class DPMuIParameters:
     """DP-mu(I) parameters (SI, angles in degrees). Defaults: pine, Table 5.2 (see module)."""
 

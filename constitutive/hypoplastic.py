@@ -67,7 +67,7 @@ from .base import (
 _INTEGRATORS = ("euler", "adaptive")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class HypoplasticParameters:
     """Gudehus-Bauer parameters (SI, angles in degrees) and integration settings."""
 

@@ -66,7 +66,7 @@ from .linear_elastic import (
 _TOL = 1e-12
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MohrCoulombParameters:
     """Mohr-Coulomb parameters (SI, angles in degrees). Defaults: pine, sec. 2.5.1, psi = 5."""
 

@@ -25,7 +25,7 @@ OPTIONAL = {
 }
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ParameterSet:
     name: str
     model: str

@@ -97,7 +97,7 @@ class RateDependence(ExtendedModel):
         self.dphi = float(mp.dphi)
         self._k = mp.d * math.sqrt(bp.particle_density)  # I = k gamma_dot / sqrt(p)
         # constants of packed_rows (compiled per point in the update: in the element lab an
-        # update of one point costs microseconds, and numpy's call overhead had doubled it)
+        # update of one point costs microseconds, which numpy's call overhead would double)
         self._r = ((bp.e_i0 - bp.e_d0) / (bp.e_c0 - bp.e_d0)) ** bp.alpha
         self._kb = (bp.e_i0 / bp.e_c0) ** bp.beta
         # the wave speed is not monotonic in phi_c: bound it by the largest of a few samples

@@ -72,7 +72,7 @@ from .common import ExtendedModel, check_shapes, param
 from .kernels import igs_update
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class SmallStrainParameters:
     m_R: float = param(1.0, 20.0, lo_open=False, default=1.0, switch_off=1.0,
                        doc="stiffness multiplier after a 180 deg strain reversal "
@@ -139,8 +139,8 @@ class SmallStrainStiffness(ExtendedModel):
         return 1.0 + (p.m_R - 1.0) / (1.0 + np.asarray(size) / p.R) ** 2
 
     def _update_degradation(self, state: State, D, W, dt: float) -> UpdateResult:
-        # compiled before and after the base update (in the element lab an update of one
-        # point costs microseconds, and the numpy version had doubled it)
+        # compiled before and after the base update: in the element lab an update of one point
+        # costs microseconds, which numpy's call overhead would double
         dt = float(dt)
         delta = state.strain_since_reversal
         n = state.n

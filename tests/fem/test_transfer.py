@@ -485,9 +485,8 @@ def test_cost_of_one_transfer_on_twenty_thousand_cells():
 def test_local_cap_keeps_the_mass_and_never_reaches_a_void_ratio_of_zero():
     """The cap of the local remap (see the test above): one remesh raises the densest solid
     fraction by at most LOCAL_CAP and at most halves the smallest void ratio, so it cannot reach
-    e <= 0 (a reduced ramp run had every cell at e = -0.25, the cap then being 10 % above the
-    densest cell at every remesh), and with every cell at the limit the mass stays (it had been
-    dropped)."""
+    e <= 0 (a cap of 10 % above the densest cell alone can, remesh after remesh, on a ramp),
+    and with every cell at the limit the mass stays."""
     from biomassfe.fem.kernels.transfer import LOCAL_CAP, _LocalRemap
 
     for e in (0.78, 0.3, 0.05, 1e-3):

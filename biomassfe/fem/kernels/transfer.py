@@ -565,7 +565,7 @@ def _grow_int(a, cap):
 
 
 # --------------------------------------------------------------------------- cell state
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TransferReport:
     """What a state transfer did to the mass and where it had to extrapolate.
 
