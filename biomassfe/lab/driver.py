@@ -209,11 +209,11 @@ class _Driver:
             Wg = Qm @ W @ Qm.T
             if self.Om is not None:
                 Wg = Wg + self.Om
-            self.model.update(B, Dg, Wg, dt)
+            self._unconverged = self.model.update(B, Dg, Wg, dt).unconverged
             Qe = self.Q(t0 + dt)
             sig = (Qe.T @ B.stress @ Qe).reshape(m, 9)
         else:
-            self.model.update(B, D, W, dt)
+            self._unconverged = self.model.update(B, D, W, dt).unconverged
             sig = B.stress.reshape(m, 9)
         return B, pairs, sig, D, W
 
@@ -225,7 +225,7 @@ class _Driver:
                 float(st.void_ratio[0]))):
             raise ConvergenceError(f"{self.where}: the model returned a non-finite state at "
                                    f"t = {t1:.6g} s", t=t1)
-        if getattr(self.model, "last_unconverged", 0):
+        if self._unconverged:
             raise ConvergenceError(f"{self.where}: the model's substepping did not reach its "
                                    f"tolerance at t = {t1:.6g} s (raise max_substeps)", t=t1)
         if d0[3] == 0.0 and d0[4] == 0.0 and d0[5] == 0.0:
