@@ -57,7 +57,6 @@ def run_studies(out: Path, names: list[str], comm) -> None:
     # all ranks, not inside a case that runs on rank 0 alone (the others would wait at the
     # barrier below while rank 0 waits for them in PETSc)
     import biomassfe.fem.compat  # noqa: F401
-
     from biomassfe.scenarios import config
     from biomassfe.scenarios.runner import RunFailed, run
     from biomassfe.scenarios.sweep import run_sweep
