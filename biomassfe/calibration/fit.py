@@ -261,9 +261,9 @@ class FitResult:
 
     Attributes:
         model: registered model name.
-        params: the fitted parameter dataclass.
-        start_params: the start parameter dataclass.
-        free: fitted parameter names; ``values`` / ``start_values`` their values.
+        free: fitted parameter names; ``bounds`` their fitting bounds.
+        start_params, start_values: the start parameter dataclass and its free values.
+        params, values: the fitted parameter dataclass and its free values.
         stderr: standard error per free parameter from the Jacobian at the optimum,
             ``sqrt(diag(s^2 (J^T J)^-1))`` with ``s^2 = SSR/(m - p)``, mapped from the
             transformed variables (inf where the Jacobian is rank deficient).
@@ -273,30 +273,30 @@ class FitResult:
         rmse_per_recording, rmse_per_recording_start: per recording (None: its replay failed).
         rmse_per_column, rmse_per_column_start: per recording, the normalised RMSE of each
             compared column (in the order of ``columns``; None where the replay failed).
+        columns: compared columns per recording.
         residuals: per recording, the normalised residual vector (sim - rec)/range, columns
             stacked in the order of ``columns`` (None where the replay failed).
-        failures, failures_start: per recording, why its replay with the returned (start)
-            parameters failed, naming the recording, row, time and cause; None where it ran.
-        columns: compared columns per recording.
-        jacobian: d residuals / d u at the optimum (transformed variables).
         n_evaluations: simulations of the whole recording set (Jacobian columns included).
         history: one dict per evaluation: parameter values and the RMSE (None, with
             ``failed``, where a replay failed).
         starts: for each start of a multi-start, its start values, end values and cost (None,
             with ``failed``, where a replay at the end failed).
         success, message: from the best least-squares run.
+        seconds: wall time.
         kept_start: the best run ended at a higher cost than the start's, or where a replay
             failed, so the start parameters are returned (``success`` False, ``message`` says
             so, ``stderr`` inf).
-        seconds: wall time.
+        failures, failures_start: per recording, why its replay with the returned (start)
+            parameters failed, naming the recording, row, time and cause; None where it ran.
     """
 
     model: str
-    params: object
-    start_params: object
     free: list[str]
-    values: dict[str, float]
+    bounds: dict[str, tuple[float, float]]
+    start_params: object
     start_values: dict[str, float]
+    params: object
+    values: dict[str, float]
     stderr: dict[str, float]
     correlation: np.ndarray
     rmse: float | None
@@ -305,13 +305,11 @@ class FitResult:
     rmse_per_recording_start: list[float | None]
     rmse_per_column: list[list[float] | None]
     rmse_per_column_start: list[list[float] | None]
-    residuals: list[np.ndarray | None]
     columns: list[list[str]]
-    jacobian: np.ndarray
+    residuals: list[np.ndarray | None]
     n_evaluations: int
     history: list[dict]
     starts: list[dict]
-    bounds: dict[str, tuple[float, float]]
     success: bool
     message: str
     seconds: float
@@ -586,7 +584,7 @@ def fit_parameters(
         start_values=start_values, stderr=stderr, correlation=corr, rmse=tot_end,
         rmse_start=tot_start, rmse_per_recording=per_end, rmse_per_recording_start=per_start,
         rmse_per_column=by_column(blocks_end), rmse_per_column_start=by_column(blocks_start),
-        residuals=list(blocks_end), columns=cols, jacobian=J, n_evaluations=counter["n"],
+        residuals=list(blocks_end), columns=cols, n_evaluations=counter["n"],
         history=history, starts=starts_info, bounds=bnd, success=success,
         message=message, seconds=time.perf_counter() - t_start, kept_start=kept_start,
         failures=list(why_end), failures_start=list(why_start))
