@@ -88,12 +88,6 @@ def parameters(name: str, form: Form | None = None) -> tuple[list[Param], dict[s
     return out, off, default
 
 
-def screening_starts(params: Sequence[Param], levels=(0.3, 0.55, 0.8)) -> list[dict]:
-    """Start points for a mechanism's parameters: the diagonal of the unit box at ``levels``
-    (switch-off values are no start: the misfit is often flat there)."""
-    return [{p.name: p.to_v(u) for p in params} for u in levels]
-
-
 def screening_grid(params: Sequence[Param], strength=(0.2, 0.45, 0.7, 0.95),
                    other=(0.3, 0.7), defaults: dict[str, float] | None = None) -> list[dict]:
     """Grid of start points: the first parameter (the mechanism's strength) at ``strength``

@@ -42,7 +42,7 @@ HOLD_TOL = 2e-4
 REVERSAL_PART = 0.25
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True)
 class Window:
     """A run of rows with one activity; ``start``/``end`` on ``axis`` (a column or ``row``)."""
 

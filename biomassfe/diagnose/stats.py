@@ -115,7 +115,7 @@ def n_effective(r: np.ndarray) -> float:
     return float(n * (1.0 - rho) / (1.0 + rho))
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True)
 class BlockStats:
     """Noise and structure statistics of one residual block (module docstring)."""
 
