@@ -11,6 +11,8 @@ residual ``(sim - rec) / range(rec)`` of each compared column. What they share l
   of :mod:`biomassfe.diagnose.fitting`);
 * the residuals: :func:`column_ranges`, :func:`residual_block`, :func:`column_rms`,
   :func:`block_rmse`, and :data:`PENALTY` for a replay that failed;
+* the least-squares problem: the weight of each recording in the residual vector
+  (:func:`recording_scales`) and the seeded multi-starts (:func:`scattered_starts`);
 * the derivatives and uncertainties: :func:`forward_differences`, :func:`covariance` and
   :func:`standard_errors`.
 
@@ -42,8 +44,10 @@ __all__ = [
     "field_meta",
     "forward_differences",
     "log_scaled",
+    "recording_scales",
     "residual_block",
     "resolve_start",
+    "scattered_starts",
     "standard_errors",
 ]
 
@@ -231,6 +235,30 @@ def column_rms(block: np.ndarray) -> np.ndarray:
 def block_rmse(block: np.ndarray) -> float:
     """The misfit of one recording: the mean over its columns of :func:`column_rms`."""
     return float(np.mean(column_rms(block)))
+
+
+# -- the least-squares problem ---------------------------------------------------------------
+def recording_scales(rows: Sequence[int], ncols: Sequence[int],
+                     weights: Sequence[float] | None = None) -> list[float]:
+    """Per recording the factor of its normalised residuals in the optimiser's vector.
+
+    ``w / sqrt(rows x columns x R)`` (``R``: the recordings with rows, ``w``: ``weights``,
+    default 1), so that the cost, half the sum of squares, is half the mean over recordings of
+    ``w^2`` times the mean of the squared per-column RMSEs: every recording counts alike,
+    however many rows and columns it has.
+    """
+    R = max(sum(1 for n in rows if n > 0), 1)
+    w = [1.0] * len(rows) if weights is None else weights
+    return [w[i] / math.sqrt(max(rows[i], 1) * ncols[i] * R) for i in range(len(rows))]
+
+
+def scattered_starts(u0: np.ndarray, lo, hi, count: int, spread: float,
+                     rng: np.random.Generator) -> list[np.ndarray]:
+    """``count`` starts around ``u0``, each variable moved by a uniform draw of up to ``spread``
+    of its bound width ``hi - lo`` either way, clipped to the bounds."""
+    width = np.asarray(hi, dtype=float) - np.asarray(lo, dtype=float)
+    return [np.clip(u0 + spread * width * rng.uniform(-1.0, 1.0, size=np.shape(u0)), lo, hi)
+            for _ in range(count)]
 
 
 # -- derivatives and uncertainties -----------------------------------------------------------

@@ -52,8 +52,10 @@ from .core import (
     default_bounds,
     field_meta,
     log_scaled,
+    recording_scales,
     residual_block,
     resolve_start,
+    scattered_starts,
 )
 
 __all__ = [
@@ -442,9 +444,7 @@ def fit_parameters(
     # ranges of the full data, so that subsampling does not change the normalisation
     ranges = [column_ranges(r, c) for r, c in zip(recordings, cols, strict=True)]
     nrows = [r.n for r in fit_recs]
-    R = len(recordings)
-    # row scaling: sum of squares = mean over (r, c) of RMSE_rc^2 (weighted)
-    scales = [w[i] / math.sqrt(nrows[i] * len(cols[i]) * R) for i in range(R)]
+    scales = recording_scales(nrows, [len(c) for c in cols], w)
     history: list[dict] = []
     counter = {"n": 0}
     model_cls = constitutive.model_class(model_name)
@@ -492,12 +492,8 @@ def fit_parameters(
     u0 = tr.to_u([start_values[n] for n in free])
     f_start = fun(u0)
     cost_start = 0.5 * float(f_start @ f_start)
-    rng = np.random.default_rng(seed)
-    starts_u = [u0]
-    width = tr.hi - tr.lo
-    for _ in range(max(0, multistart - 1)):
-        u = u0 + spread * width * rng.uniform(-1.0, 1.0, size=u0.shape)
-        starts_u.append(np.clip(u, tr.lo, tr.hi))
+    starts_u = [u0] + scattered_starts(u0, tr.lo, tr.hi, max(0, multistart - 1), spread,
+                                       np.random.default_rng(seed))
     if max_nfev is None:
         max_nfev = 30 * len(free)
     best = None

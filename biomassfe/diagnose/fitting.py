@@ -54,7 +54,9 @@ from biomassfe.calibration.core import (
     field_meta,
     forward_differences,
     log_scaled,
+    recording_scales,
     residual_block,
+    scattered_starts,
     standard_errors,
 )
 from biomassfe.calibration.fit import default_columns, subsample
@@ -537,8 +539,7 @@ def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params:
         masks = [np.ones(r.n, dtype=bool) for r in recs]
     rows = [int(m.sum()) for m in masks]
     used = [i for i in range(R) if rows[i] > 0]
-    Ru = max(len(used), 1)
-    scales = [1.0 / math.sqrt(max(rows[i], 1) * ncols[i] * Ru) for i in range(R)]
+    scales = recording_scales(rows, ncols)
     count = {"n": 0}
     best = {"cost": math.inf, "u": None, "blocks": None, "failed": "no point evaluated"}
     cache: dict[bytes, np.ndarray] = {}
@@ -596,9 +597,8 @@ def fit(factory: Callable[[Mapping[str, float]], object], ev: Evaluator, params:
     starts = [u0]
     for s in extra_starts:
         starts.append(np.array([p_.to_u(s.get(p_.name, start[p_.name])) for p_ in params]))
-    rng = np.random.default_rng(seed)
-    for _ in range(max(0, multistart - len(starts))):
-        starts.append(np.clip(u0 + spread * rng.uniform(-1, 1, size=p), 0.0, 1.0))
+    starts += scattered_starts(u0, 0.0, 1.0, max(0, multistart - len(starts)), spread,
+                               np.random.default_rng(seed))
     if p == 0:
         residual(np.zeros(0))
     else:

@@ -143,3 +143,28 @@ def test_standard_errors_of_an_undetermined_combination():
     X2, _ = _line_fit()
     ols = np.sqrt(ssr / (X.shape[0] - 3) * np.linalg.inv(X2.T @ X2)[0, 0])
     assert np.all(np.isfinite(se)) and se[0] == pytest.approx(ols, rel=1e-8)
+
+
+def test_recording_scales_make_the_cost_a_mean_over_recordings():
+    rng = np.random.default_rng(4)
+    blocks = [rng.normal(size=(2, 30)), rng.normal(size=(1, 7))]
+    scales = core.recording_scales([30, 7], [2, 1])
+    vec = np.concatenate([(b * s).ravel() for b, s in zip(blocks, scales, strict=True)])
+    mean_sq = np.mean([np.mean(core.column_rms(b) ** 2) for b in blocks])
+    assert float(vec @ vec) == pytest.approx(mean_sq, rel=1e-12)
+    # weights multiply; a recording without rows counts for none of the others' share
+    assert core.recording_scales([30, 7], [2, 1], [2.0, 1.0])[0] == pytest.approx(2 * scales[0])
+    assert core.recording_scales([30, 0], [2, 1])[0] == pytest.approx(1 / math.sqrt(60))
+
+
+def test_scattered_starts_are_seeded_and_inside_the_bounds():
+    u0 = np.array([0.5, 0.9])
+    a = core.scattered_starts(u0, 0.0, 1.0, 20, 0.2, np.random.default_rng(1))
+    b = core.scattered_starts(u0, 0.0, 1.0, 20, 0.2, np.random.default_rng(1))
+    assert len(a) == 20 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    a = np.array(a)
+    assert np.all(np.abs(a - u0) <= 0.2 + 1e-15) and np.all((a >= 0.0) & (a <= 1.0))
+    assert a[:, 1].max() == 1.0  # 0.9 + up to 0.2: clipped
+    wide = np.array(core.scattered_starts(u0, np.zeros(2), np.array([1.0, 10.0]), 20, 0.2,
+                                          np.random.default_rng(1)))
+    assert np.abs(wide[:, 1] - 0.9).max() > 0.2  # a fifth of a width of 10
