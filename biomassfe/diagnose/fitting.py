@@ -206,9 +206,9 @@ def fit_rows(rec, max_rows: int | None) -> np.ndarray:
 
     Where the replay follows denoised driving paths, the corners are those of the denoised
     paths (:func:`biomassfe.lab.replay.denoised_copy`). Read off the noisy channels, every
-    noise spike looks like a corner: the sharpest 40 were kept, so two thirds of the fitting
-    rows of a noisy 2,000-row recording were the rows with the largest noise, and a fit that
-    scored well on them could make the whole recording worse.
+    noise spike would look like a corner: the sharpest 40 of them would make two thirds of the
+    fitting rows of a noisy 2,000-row recording its noisiest rows, and a fit that scores well on
+    them can make the whole recording worse.
     """
     n = rec.n
     if max_rows is None or n <= max_rows:
