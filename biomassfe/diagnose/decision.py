@@ -204,6 +204,7 @@ def decide(problem: Problem, screens: list[Screen]) -> Decision:
     # (its effect may need a large, nonlinear change of the base parameters)
     extra = [s for s in screens if s.name in problem.hinted and s not in order
              and s.failed is None]
+    # what became of each screen (keyed by identity: a screen holds dicts, which do not hash)
     out = {id(s): Candidate(screen=s) for s in screens}
 
     def result(accepted=None, budget_reached=False, stderr_s=None) -> Decision:
@@ -247,16 +248,17 @@ def decide(problem: Problem, screens: list[Screen]) -> Decision:
 
     refit_all(first)
     got = judge_all(done)
-    for s in rest if got is None else ():
-        if len(done) >= cfg.refit_top or budget_reached:
-            break
-        n = len(done)
-        refit_all([s])
-        if len(done) == n:
-            break
-        got = judge_all([done[-1]])
-        if got is not None:
-            break
+    if got is None:
+        for s in rest:
+            if len(done) >= cfg.refit_top or budget_reached:
+                break
+            n = len(done)
+            refit_all([s])
+            if len(done) == n:
+                break
+            got = judge_all([done[-1]])
+            if got is not None:
+                break
     if got is None:
         return result(budget_reached=budget_reached)
     t_se = time.perf_counter()

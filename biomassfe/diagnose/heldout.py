@@ -52,7 +52,6 @@ class Heldout:
     recording makes the check ``failed`` (the reason; ``gain`` None): it is no number.
     ``time_halves``: the time-halves check that a leave-one-recording-out check replaced;
     ``leave_one_out``: the leave-one-recording-out check that did not beat the time halves.
-    ``evaluations``: the fits' evaluations, both checks together.
     """
 
     kind: str
@@ -62,7 +61,6 @@ class Heldout:
     failed: str | None = None
     time_halves: Heldout | None = None
     leave_one_out: Heldout | None = None
-    evaluations: int = 0
 
     def as_dict(self) -> dict:
         out = {"gain": self.gain, "folds": [f.as_dict() for f in self.folds],
@@ -116,11 +114,10 @@ def validate(problem: Problem, r: Refit) -> Heldout:
         train = [np.full(rec.n, j != i) for j, rec in enumerate(ev.fit)]
         folds_r.append((train, [~m for m in train], f"recording {i + 1}"))
     loro = _score_folds(problem, r, folds_r, budget, "leave-one-recording-out", seed=311)
-    evaluations = result.evaluations + loro.evaluations
-    loro = replace(loro, time_halves=result, evaluations=evaluations)
+    loro = replace(loro, time_halves=result)
     if loro.failed is not None or loro.gain > result.gain:
         return loro
-    return replace(result, leave_one_out=loro, evaluations=evaluations)
+    return replace(result, leave_one_out=loro)
 
 
 def _score_folds(problem: Problem, r: Refit, folds, budget: int, kind: str, seed: int
@@ -132,7 +129,7 @@ def _score_folds(problem: Problem, r: Refit, folds, budget: int, kind: str, seed
     base_fit = problem.base_fit
     refs = [b for b, bad in ((base_fit.blocks, base_fit.failed), (off_fit, ev.failure()))
             if bad is None]  # references whose replays all ran
-    ho_aug, ho_ref, ho_noise, parts, evaluations = 0.0, 0.0, 0.0, [], 0
+    ho_aug, ho_ref, ho_noise, parts = 0.0, 0.0, 0.0, []
     for k, (train, test, label) in enumerate(folds):
         # the joint fit's values are one more start (a start, not a constraint: a training
         # optimum elsewhere is found and scored there): from the grid alone, a short fit on
@@ -141,12 +138,11 @@ def _score_folds(problem: Problem, r: Refit, folds, budget: int, kind: str, seed
         res = fit(fac, ev, list(s.params), grid[0], fixed=r.base_values, masks=train,
                   multistart=len(grid) + 1, extra_starts=grid[1:] + [dict(r.values)], keep=1,
                   budget=len(grid) + 1 + budget, seed=cfg.seed + seed + k)
-        evaluations += res.n_evaluations
         if res.failed is not None or not refs:
             why = res.failed if res.failed is not None else "no reference model replays"
             parts.append(Fold(held_out=label, failed=why))
             return Heldout(kind=kind, gain=None, folds=tuple(parts), ssr_reduction=None,
-                           failed=f"fit without the {label}: {why}", evaluations=evaluations)
+                           failed=f"fit without the {label}: {why}")
         a = ssr_weighted(res.blocks, test)
         ref = min(ssr_weighted(b, test) for b in refs)
         if not (math.isfinite(a) and math.isfinite(ref)):
@@ -163,5 +159,4 @@ def _score_folds(problem: Problem, r: Refit, folds, budget: int, kind: str, seed
     excess = max(ho_ref - ho_noise, 0.25 * ho_ref)
     gain = (ho_ref - ho_aug) / excess if excess > 0 else 0.0
     return Heldout(kind=kind, gain=float(gain), folds=tuple(parts),
-                   ssr_reduction=float(1.0 - ho_aug / ho_ref) if ho_ref > 0 else 0.0,
-                   evaluations=evaluations)
+                   ssr_reduction=float(1.0 - ho_aug / ho_ref) if ho_ref > 0 else 0.0)
