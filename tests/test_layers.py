@@ -68,7 +68,8 @@ def _imports(path: Path) -> list[tuple[int, str]]:
             else:
                 name = node.module
             found.append((node.lineno, name))
-            if node.module is None or name in PACKAGES:  # "from . import x", "from biomassfe import x"
+            # "from . import x" and "from biomassfe import x" import the submodule x
+            if node.module is None or name in PACKAGES:
                 found += [(node.lineno, f"{name}.{alias.name}") for alias in node.names]
     return found
 
