@@ -12,130 +12,45 @@ model exactly.
 >>> base = constitutive.get("hypoplastic", "pine-as-ground")
 >>> model = extend(base, "creep", C_alpha=0.01, t_ref=60.0)
 
-=========================  =======================================================  ===========
-mechanism                  physics (parameters; switch-off)                         base
-=========================  =======================================================  ===========
-``creep``                  log-time secondary compression / relaxation, viscous     any
-                           strain in series (C_alpha = 0; t_ref)
-``cohesion``               capillary bonding: the base on sigma - c_t I (c_t = 0)   any
-``small_strain_stiffness`` intergranular strain, Niemunis & Herle 1997 (m_R = 1;    hypoplastic
-                           R, beta_r, chi), or with law = 1 a degradation curve of
-                           the whole response with the strain since a reversal
-``rate_dependence``        phi_c(I) = phi_c + dphi I/(I_0 + I) (dphi = 0; I_0, d)   hypoplastic
-``particle_compliance``    elastic particles in series, 1/K_p (0 = rigid; nu_p)     any
-``wall_friction``          reserved for hopper recordings, no implementation        --
-=========================  =======================================================  ===========
+The mechanisms are creep, cohesion, small-strain stiffness, rate dependence and particle
+compliance (``wall_friction`` is a reserved name without a model); each module's docstring
+gives its equations.
 
-See each module's docstring for the equations.
-
-:data:`REGISTRY` declares every mechanism once, as a :class:`Mechanism`: its model class and
-what the diagnosis (``biomassfe.diagnose``) and its benchmark need to know of it: the forms it
-is screened in, the parameters a fit frees, the signatures of a mismatch that point to it and
-the strengths at which the benchmark hides it. The verdicts, the candidates' forms and free
-parameters, the signatures' hints, the benchmark's strengths and labels are all read from here
-(``docs/diagnosis.md``, "Adding a mechanism in one file").
+A mechanism is one module of this package: its parameters, its model class and, at the end,
+its ``MECHANISM``, a :class:`Mechanism` saying what the diagnosis (``biomassfe.diagnose``) and
+its benchmark need to know of it: the forms it is screened in, the parameters a fit frees, the
+signatures of a mismatch that point to it and the strengths at which the benchmark hides it.
+:data:`REGISTRY` collects every module's declaration, in their declared order; the verdicts, the
+candidates' forms and free parameters, the signatures' hints, the benchmark's strengths and
+labels are all read from it (``docs/diagnosis.md``, "Adding a mechanism in one file").
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+import importlib
+import pkgutil
 
 from ..base import MaterialModel
-from .cohesion import Cohesion
-from .common import ExtendedModel, describe_parameters
-from .creep import Creep
-from .particle_compliance import ParticleCompliance
-from .rate_dependence import RateDependence
-from .small_strain_stiffness import SmallStrainStiffness
-from .wall_friction import WallFriction
+from .common import ExtendedModel, Form, Mechanism, describe_parameters
 
 
-@dataclass(frozen=True, kw_only=True)
-class Form:
-    """A discrete shape of a mechanism, screened and refitted as a candidate of its own.
-
-    ``fixed``: values of parameters that are not fitted and make this shape; ``free``: the
-    parameters a fit frees in this shape (None: the mechanism's :attr:`Mechanism.free`).
-    """
-
-    label: str = ""
-    fixed: Mapping[str, float] = field(default_factory=dict)
-    free: tuple[str, ...] | None = None
-
-
-@dataclass(frozen=True, kw_only=True)
-class Mechanism:
-    """One mechanism: its model class and what the diagnosis and its benchmark know of it.
-
-    ``forms``: the shapes screened as separate candidates (one unlabelled by default).
-    ``free``: the parameters a fit frees (None: the first two fittable ones, strength then
-    scale; the others keep their defaults, as they shape rather than size the effect and are
-    rarely identifiable from element tests). ``hints``: the signature features of a mismatch
-    that point to this mechanism (``biomassfe.diagnose.signatures``). ``strengths``: where the
-    benchmark hides it, parameter -> ("log" | "lin", low, high): ranges where the effect is
-    concealed by a calibration of the base model, not invisible (empty: the benchmark does not
-    hide it). ``label``: its short name in the benchmark's tables (default: the name).
-    """
-
-    model: type
-    forms: tuple[Form, ...] = (Form(),)
-    free: tuple[str, ...] | None = None
-    hints: tuple[str, ...] = ()
-    strengths: Mapping[str, tuple[str, float, float]] = field(default_factory=dict)
-    label: str = ""
-
-    @property
-    def name(self) -> str:
-        return str(self.model.mechanism)
-
-    @property
-    def short(self) -> str:
-        return self.label or self.name
+def _discover() -> tuple[Mechanism, ...]:
+    """Every module of this package that declares a ``MECHANISM``, in the declared order."""
+    found = []
+    for info in pkgutil.iter_modules(__path__):
+        module = importlib.import_module(f"{__name__}.{info.name}")
+        declared = getattr(module, "MECHANISM", None)
+        if isinstance(declared, Mechanism):
+            found.append(declared)
+    found.sort(key=lambda m: m.order)
+    for a, b in zip(found, found[1:], strict=False):
+        if a.order == b.order or a.name == b.name:
+            raise RuntimeError(f"mechanisms {a.name!r} and {b.name!r} share an order or a name")
+    return tuple(found)
 
 
 #: every mechanism, in the order the diagnosis screens them and the benchmark lists them
-REGISTRY: tuple[Mechanism, ...] = (
-    Mechanism(
-        model=Creep,
-        # the creep direction decides whether an oedometric hold relaxes the radial stress,
-        # which a recording of it shows directly; as a free third parameter it makes the fits
-        # too slow for the diagnosis's time budget
-        forms=(Form(label="along proportional straining", fixed={"omega": 0.0}),
-               Form(label="along the stress", fixed={"omega": 1.0})),
-        hints=("creep in holds",),
-        strengths={"C_alpha": ("log", 0.008, 0.04), "t_ref": ("log", 5.0, 100.0)}),
-    Mechanism(
-        model=Cohesion,
-        hints=("low-stress strength",),
-        strengths={"c_t": ("log", 600.0, 2500.0)}),
-    Mechanism(
-        model=SmallStrainStiffness,
-        # the stiffness after a reversal is either the intergranular strain's (elastic right
-        # after the reversal, back to the base after a strain of a few R) or a degradation
-        # curve (the whole response, inelastic part included, m_R times stiffer at the
-        # reversal, falling with the strain since it), whose shape is fixed: it has no chi
-        forms=(Form(label="as intergranular strain", fixed={"law": 0.0}),
-               Form(label="as a degradation curve", fixed={"law": 1.0}, free=("m_R", "R"))),
-        # the sharpness chi of the intergranular-strain transition decides how quickly the
-        # stiffness after a reversal decays (gradually in a soft granulate, late and suddenly
-        # in Niemunis & Herle's sands)
-        free=("m_R", "R", "chi"),
-        hints=("soft unloading",),
-        strengths={"m_R": ("lin", 4.0, 8.0), "R": ("log", 2e-4, 1e-3)},
-        label="small_strain"),
-    Mechanism(
-        model=RateDependence,
-        hints=("rate effect",),
-        strengths={"dphi": ("lin", 8.0, 20.0), "I_0": ("log", 1e-6, 5e-6)},
-        label="rate"),
-    Mechanism(
-        model=ParticleCompliance,
-        hints=("early peak",),
-        strengths={"compliance_per_Pa": ("log", 5e-7, 2e-6)},
-        label="particle"),
-    Mechanism(model=WallFriction),
-)
+REGISTRY: tuple[Mechanism, ...] = _discover()
 
 #: mechanism name -> class (``.Parameters``, ``.applies_to``, ``.description``, ``.implemented``)
 MECHANISMS: dict[str, type] = {m.name: m.model for m in REGISTRY}

@@ -27,7 +27,7 @@ import dataclasses
 import numpy as np
 
 from ..base import State, UpdateResult, check_bounds
-from .common import ExtendedModel, check_shapes, param
+from .common import ExtendedModel, Mechanism, check_shapes, param
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,3 +84,11 @@ class Cohesion(ExtendedModel):
         shifted = state.copy()
         self._shift(shifted.stress, 1.0)
         return self.base.wave_speed(shifted)
+
+
+#: what the diagnosis and its benchmark know of this mechanism (:mod:`constitutive.extensions`)
+MECHANISM = Mechanism(
+    model=Cohesion,
+    order=20,
+    hints=("low-stress strength",),
+    strengths={"c_t": ("log", 600.0, 2500.0)})

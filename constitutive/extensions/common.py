@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -189,6 +191,52 @@ class ExtendedModel(MaterialModel):
     def __repr__(self) -> str:
         vals = ", ".join(f"{k}={v!r}" for k, v in self.extra.items())
         return f"{type(self).__name__}({self.base!r}, {vals})"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Form:
+    """A discrete shape of a mechanism, screened and refitted as a candidate of its own.
+
+    ``fixed``: values of parameters that are not fitted and make this shape; ``free``: the
+    parameters a fit frees in this shape (None: the mechanism's :attr:`Mechanism.free`).
+    """
+
+    label: str = ""
+    fixed: Mapping[str, float] = field(default_factory=dict)
+    free: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class Mechanism:
+    """One mechanism: its model class and what the diagnosis and its benchmark know of it.
+
+    ``forms``: the shapes screened as separate candidates (one unlabelled by default).
+    ``free``: the parameters a fit frees (None: the first two fittable ones, strength then
+    scale; the others keep their defaults, as they shape rather than size the effect and are
+    rarely identifiable from element tests). ``hints``: the signature features of a mismatch
+    that point to this mechanism (``biomassfe.diagnose.signatures``). ``strengths``: where the
+    benchmark hides it, parameter -> ("log" | "lin", low, high): ranges where the effect is
+    concealed by a calibration of the base model, not invisible (empty: the benchmark does not
+    hide it). ``label``: its short name in the benchmark's tables (default: the name).
+    ``order``: its place in the order the diagnosis screens and the benchmark lists the
+    mechanisms (ascending; two mechanisms may not share one).
+    """
+
+    model: type
+    order: int
+    forms: tuple[Form, ...] = (Form(),)
+    free: tuple[str, ...] | None = None
+    hints: tuple[str, ...] = ()
+    strengths: Mapping[str, tuple[str, float, float]] = field(default_factory=dict)
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        return str(self.model.mechanism)
+
+    @property
+    def short(self) -> str:
+        return self.label or self.name
 
 
 def check_shapes(state: State, D, W) -> tuple[np.ndarray, np.ndarray]:

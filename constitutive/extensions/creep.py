@@ -79,6 +79,8 @@ from ..base import State, UpdateError, UpdateResult, Variable, check_bounds
 from ..hypoplastic import Hypoplastic
 from .common import (
     ExtendedModel,
+    Form,
+    Mechanism,
     check_shapes,
     from_mandel,
     param,
@@ -314,3 +316,16 @@ def _creep_finish(E, E0, Dm, Ds, m, dt, Z, step):
         if bad < 0 and not (math.isfinite(Z[i]) and E[i] > 0.0):
             bad = i
     return bad
+
+
+#: what the diagnosis and its benchmark know of this mechanism (:mod:`constitutive.extensions`)
+MECHANISM = Mechanism(
+    model=Creep,
+    order=10,
+    # the creep direction decides whether an oedometric hold relaxes the radial stress,
+    # which a recording of it shows directly; as a free third parameter it makes the fits
+    # too slow for the diagnosis's time budget
+    forms=(Form(label="along proportional straining", fixed={"omega": 0.0}),
+           Form(label="along the stress", fixed={"omega": 1.0})),
+    hints=("creep in holds",),
+    strengths={"C_alpha": ("log", 0.008, 0.04), "t_ref": ("log", 5.0, 100.0)})

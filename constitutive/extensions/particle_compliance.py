@@ -58,6 +58,7 @@ from ..hypoplastic import Hypoplastic
 from .common import (
     ONE6,
     ExtendedModel,
+    Mechanism,
     check_shapes,
     from_mandel,
     param,
@@ -232,3 +233,12 @@ def _total_void_ratio(E, E0, Dm, dt):
         if bad < 0 and not E[i] > 0.0:
             bad = i
     return bad
+
+
+#: what the diagnosis and its benchmark know of this mechanism (:mod:`constitutive.extensions`)
+MECHANISM = Mechanism(
+    model=ParticleCompliance,
+    order=50,
+    hints=("early peak",),
+    strengths={"compliance_per_Pa": ("log", 5e-7, 2e-6)},
+    label="particle")

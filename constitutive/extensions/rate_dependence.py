@@ -36,7 +36,7 @@ import numpy as np
 
 from ..base import ParameterError, State, UpdateError, UpdateResult, Variable, check_bounds
 from ..hypoplastic import Hypoplastic, _wave_speed_kernel
-from .common import ExtendedModel, check_shapes, param
+from .common import ExtendedModel, Mechanism, check_shapes, param
 from .kernels import update_per_point
 
 
@@ -178,3 +178,12 @@ def _rows_at_rate(S, Dm, prm, k, p_floor, phi_c, dphi, I_0, r, kb, h_s, n_exp, P
             P[i, 1] = 3.0 / 8.0 * (3.0 + s) / s
             P[i, 9] = h_i
             P[i, 11] = kb * h_s / (n_exp * h_i)
+
+
+#: what the diagnosis and its benchmark know of this mechanism (:mod:`constitutive.extensions`)
+MECHANISM = Mechanism(
+    model=RateDependence,
+    order=40,
+    hints=("rate effect",),
+    strengths={"dphi": ("lin", 8.0, 20.0), "I_0": ("log", 1e-6, 5e-6)},
+    label="rate")

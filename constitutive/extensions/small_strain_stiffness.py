@@ -68,7 +68,7 @@ import numpy as np
 
 from ..base import ParameterError, State, UpdateError, UpdateResult, Variable, check_bounds
 from ..hypoplastic import Hypoplastic
-from .common import ExtendedModel, check_shapes, param
+from .common import ExtendedModel, Form, Mechanism, check_shapes, param
 from .kernels import igs_update
 
 
@@ -246,3 +246,22 @@ def _advance_since_reversal(delta, D, spin_d, dt):
         for a in range(3):
             for b in range(3):
                 delta[i, a, b] += D[i, a, b] * dt + spin_d[i, a, b]
+
+
+#: what the diagnosis and its benchmark know of this mechanism (:mod:`constitutive.extensions`)
+MECHANISM = Mechanism(
+    model=SmallStrainStiffness,
+    order=30,
+    # the stiffness after a reversal is either the intergranular strain's (elastic right
+    # after the reversal, back to the base after a strain of a few R) or a degradation
+    # curve (the whole response, inelastic part included, m_R times stiffer at the
+    # reversal, falling with the strain since it), whose shape is fixed: it has no chi
+    forms=(Form(label="as intergranular strain", fixed={"law": 0.0}),
+           Form(label="as a degradation curve", fixed={"law": 1.0}, free=("m_R", "R"))),
+    # the sharpness chi of the intergranular-strain transition decides how quickly the
+    # stiffness after a reversal decays (gradually in a soft granulate, late and suddenly
+    # in Niemunis & Herle's sands)
+    free=("m_R", "R", "chi"),
+    hints=("soft unloading",),
+    strengths={"m_R": ("lin", 4.0, 8.0), "R": ("log", 2e-4, 1e-3)},
+    label="small_strain")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 from ..base import check_bounds
-from .common import ExtendedModel, param
+from .common import ExtendedModel, Mechanism, param
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,3 +40,7 @@ class WallFriction(ExtendedModel):
         raise NotImplementedError(
             "wall_friction is a boundary condition of hopper simulations (the wall contact), "
             "not a constitutive extension; it is listed for the diagnosis of hopper recordings")
+
+
+#: what the diagnosis and its benchmark know of this mechanism (:mod:`constitutive.extensions`)
+MECHANISM = Mechanism(model=WallFriction, order=60)

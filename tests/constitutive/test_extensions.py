@@ -604,3 +604,22 @@ def test_inadmissible_step_raises_naming_the_point(base, name):
     D[1] = -5.0 * I3
     with pytest.raises(FloatingPointError, match="point 1"):
         m.update(st, D, np.zeros((3, 3, 3)), 1.0)
+
+
+def test_each_mechanism_is_declared_in_its_own_module():
+    """The registry is collected from the modules: each record sits beside its model class."""
+    import importlib
+    import pkgutil
+
+    import constitutive.extensions as ext
+
+    modules = [importlib.import_module(f"constitutive.extensions.{m.name}")
+               for m in pkgutil.iter_modules(ext.__path__)]
+    declaring = {mod.__name__: mod.MECHANISM for mod in modules if hasattr(mod, "MECHANISM")}
+    assert sorted(m.name for m in declaring.values()) == sorted(m.name for m in ext.REGISTRY)
+    assert all(any(m is r for r in ext.REGISTRY) for m in declaring.values())
+    for name, record in declaring.items():
+        assert record.model.__module__ == name
+    orders = [m.order for m in ext.REGISTRY]
+    assert orders == sorted(orders) and len(set(orders)) == len(orders)
+    assert [m.name for m in ext.REGISTRY] == list(MECHANISMS)
