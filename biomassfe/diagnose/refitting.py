@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import stats
-from .fitting import FD_STEP, fit, rmse_of
+from .fitting import fit, rmse_of, stderr_at
 from .problem import Problem, build, evaluations_left, rows_of, ssr_weighted
 from .screening import Screen
 
@@ -87,48 +87,11 @@ def refit(problem: Problem, s: Screen, k: int) -> Refit:
 
 
 def standard_errors(problem: Problem, r: Refit) -> tuple[dict[str, float], str | None]:
-    """Standard errors of the mechanism's parameters from a finite-difference Jacobian of the
-    joint fit (fit rows), inflated for the autocorrelation of the residuals (n / n_eff); and
-    why they are NaN, when a replay of the Jacobian failed (else None)."""
-    ev = problem.evaluator
-    mps = r.screen.params
-    fac = r.screen.factory(problem)
-    params = list(problem.base_params) + list(mps)
-    vals = {**r.base_values, **r.values}
-    u = np.array([p.to_u(vals[p.name]) for p in params])
-
-    failed = {}
-
-    def blocks(uu):
-        v = {p.name: p.to_v(x) for p, x in zip(params, uu, strict=True)}
-        out = ev.blocks(build(fac, v), "fit")
-        if ev.failure() is not None:
-            failed.setdefault("why", ev.failure())
-        return out
-
-    def vec(uu):
-        return np.concatenate([b.ravel() for b in blocks(uu)])
-
-    blocks0 = blocks(u)  # also the residuals whose autocorrelation gives n_eff
-    f0 = np.concatenate([b.ravel() for b in blocks0])
-    J = np.empty((f0.size, len(params)))
-    for j in range(len(params)):
-        h = FD_STEP if u[j] + FD_STEP <= 1.0 else -FD_STEP
-        uj = u.copy()
-        uj[j] += h
-        J[:, j] = (vec(uj) - f0) / h
-    if failed:
-        return {q.name: math.nan for q in mps}, f"replay failed: {failed['why']}"
-    m, p = J.shape
-    n_eff = sum(stats.n_effective(row) for b in blocks0 for row in b)
-    s2 = float(f0 @ f0) / max(m - p, 1)
-    try:
-        JTJ = J.T @ J
-        cov = s2 * np.linalg.pinv(JTJ) * (m / max(n_eff, 1.0))
-    except np.linalg.LinAlgError:
-        return {q.name: math.inf for q in mps}, None
-    out = {}
-    for k, q in enumerate(params):
-        if q.owner == "mechanism":
-            out[q.name] = float(math.sqrt(max(cov[k, k], 0.0)) * abs(q.dv_du(u[k])))
-    return out, None
+    """Standard errors of the mechanism's parameters at the joint fit's point
+    (:func:`biomassfe.diagnose.fitting.stderr_at`: a finite-difference Jacobian of the fit rows,
+    inflated for the autocorrelation of the residuals), and why they are NaN, when a replay of
+    the Jacobian failed (else None)."""
+    se, why = stderr_at(r.screen.factory(problem), problem.evaluator,
+                        list(problem.base_params) + list(r.screen.params),
+                        {**r.base_values, **r.values})
+    return {q.name: se[q.name] for q in r.screen.params}, why
