@@ -1,9 +1,8 @@
 """Wall time of the element-level diagnosis on one core.
 
 Targets: a 4-recording case of 1,500-2,000 rows per recording (noise on every channel, staged
-programs from zero load: the generator's lab profile) finishes within 90 s on one core
-(issue 10); the earlier 3-recording cases of a few hundred rows (``--profile classic``)
-within 60 s (issue 4).
+programs from zero load: the generator's lab profile) finishes within 90 s on one core; the
+3-recording cases of a few hundred rows (``--profile classic``) within 60 s.
 
 Cases (started from ``pine-as-ground``):
 

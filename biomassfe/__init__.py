@@ -1,7 +1,8 @@
 """biomassfe: finite-element prediction of compressible granular biomass flow.
 
-Importing this package does not import DOLFINx; only ``biomassfe.fem`` and the modules built on
-it do, so the element lab, calibration and diagnosis run without it.
+Importing this package does not import DOLFINx; only :mod:`biomassfe.fem.compat` does (the
+solver and the scenarios go through it), so the element lab, calibration and the diagnosis run
+without it. The packages, their layers and contracts: ``docs/architecture.md``.
 """
 
 __version__ = "0.1.0"

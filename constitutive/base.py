@@ -16,6 +16,8 @@ dataclass) and works on arrays of N material points at once:
 Conventions (all models): SI units, Cauchy stress, tension positive. The void ratio evolves
 with the volumetric rate of deformation, ``de/dt = (1 + e) tr D``, in every model, so the bulk
 density ``rho_p / (1 + e)`` is always available.
+
+Where a model sits among the packages, and how to add one: ``docs/architecture.md``.
 """
 
 from __future__ import annotations

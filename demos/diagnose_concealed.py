@@ -1,4 +1,4 @@
-"""Model-discrepancy diagnosis on recordings with a concealed mechanism (issue 4).
+"""Model-discrepancy diagnosis on recordings with a concealed mechanism.
 
 A lab tests a loose, moist wood chip material: an oedometer with an unload-reload loop and
 load holds, and plane-strain simple shear. The material creeps, which the Gudehus-Bauer model
