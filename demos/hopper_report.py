@@ -249,6 +249,25 @@ def critical_width(out, figs):
     return res
 
 
+def _simple_shear_friction(normal_stress_Pa: float = 1e3) -> float:
+    """The model's critical-state friction on the shear plane in plane-strain simple shear,
+    atan(tau / sigma_n) at a shear strain of 1 [deg]: the angle a steadily flowing surface
+    layer can stand at (phi_c = 47.3 deg is a triaxial angle)."""
+    import constitutive
+    from biomassfe.lab import programs
+    from biomassfe.lab.driver import run_element
+
+    model = constitutive.get("hypoplastic", "pine-as-ground")
+    hist = run_element(model, programs.simple_shear(normal_stress_Pa, 1.0, e0=1.1))
+    S = np.asarray(hist.stress)[-1]
+    return float(np.degrees(np.arctan(abs(S[0, 1]) / abs(S[1, 1]))))
+
+
+def _final_mesh(case: Path):
+    with np.load(case / "checkpoint.npz", allow_pickle=True) as d:
+        return d["points"], d["cells"], d["state_void_ratio"]
+
+
 def silo(out, figs):
     f = out / "silo" / "summary.json"
     if not f.is_file():
@@ -256,17 +275,55 @@ def silo(out, figs):
     s = json.loads(f.read_text())
     if s.get("status") != "ok":
         return {"status": s.get("status"), "error": s.get("error")}
-    t, m = _history(out / "silo")
-    fig, ax = _fig()
-    ax.plot(t, m, "b-")
+    # the same silo with 20 and 10 mm cells, where they ran
+    meshes = {}
+    for name, h in (("silo_h20", 0.02), ("silo", 0.015), ("silo_h10", 0.01)):
+        g = out / name / "summary.json"
+        if g.is_file() and json.loads(g.read_text()).get("status") == "ok":
+            meshes[h] = (out / name, json.loads(g.read_text()))
+    shear = _simple_shear_friction()
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11.0, 4.2), dpi=120)
+    ax, bx = fig.add_subplot(121), fig.add_subplot(122)
+    for h, (case, c) in sorted(meshes.items()):
+        t, m = _history(case)
+        ax.plot(t, m, label=f"{1e3 * h:.0f} mm cells: q_m = {c['q_m_kg_s']:.2f} kg/s, heap "
+                            f"{c['heap_angle_deg']:.1f} deg")
     ax.set_xlabel("time since opening [s]")
     ax.set_ylabel("discharged mass m_t [kg]")
-    ax.set_title(f"flat silo, W = 70 mm: q_m = {s['q_m_kg_s']:.2f} kg/s, residual heap "
-                 f"{s.get('heap_angle_deg') or float('nan'):.0f} deg")
+    ax.set_title("flat silo, W = 70 mm, 28 kg (thesis Fig. 3.3c)")
+    ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
+    x, cells, e = _final_mesh(out / "silo")
+    tp = bx.tripcolor(x[:, 0], x[:, 1], cells, facecolors=e, cmap="viridis", vmin=0.4,
+                      vmax=1.4, edgecolors="k", linewidth=0.1)
+    fig.colorbar(tp, ax=bx, label="void ratio e")
+    # each slope drawn down from the top of the heap at the bin wall
+    x1 = float(x[:, 0].max())
+    y1 = float(x[x[:, 0] > x1 - 0.01, 1].max())
+    y0 = float(x[:, 1].min())
+    xx = np.array([0.5 * 0.07, x1])
+    for ang, style, what in ((s["heap_angle_deg"], "k-", "measured"),
+                             (shear, "r--", "the model's simple-shear friction"),
+                             (47.3, "r:", "phi_c (triaxial), the thesis's heap")):
+        bx.plot(xx, y1 - (x1 - xx) * np.tan(np.radians(ang)), style, lw=1.2,
+                label=f"{ang:.1f} deg: {what}")
+    bx.set_xlim(0.0, float(x[:, 0].max()) * 1.02)
+    bx.set_ylim(y0 - 0.01, y0 + 0.3)
+    bx.set_aspect("equal")
+    bx.set_xlabel("x [m] (right half; the outlet edge at 35 mm)")
+    bx.set_ylabel("y [m]")
+    bx.set_title("the residual heap at the end (15 mm cells)")
+    bx.legend(fontsize=7, loc="upper left")
     return {"q_m_kg_s": s["q_m_kg_s"], "stages_kg_s": s["q_m_stages_kg_s"],
             "heap_angle_deg": s.get("heap_angle_deg"), "stop_reason": s["stop_reason"],
             "discharged_kg": s["discharged_kg"], "charge_kg": s["charge_kg"],
+            "simple_shear_friction_deg": shear,
+            "mesh": {f"{1e3 * h:.0f} mm": {"q_m_kg_s": c["q_m_kg_s"],
+                                            "heap_angle_deg": c["heap_angle_deg"],
+                                            "cells": c["cells"], "wall_s": c["wall_s"]}
+                     for h, (_, c) in sorted(meshes.items())},
             "_figures": [_save(fig, figs / "silo.png")]}
 
 

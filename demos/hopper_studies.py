@@ -29,6 +29,8 @@ STUDIES = {
     "numerics": ("sweep", "sweep_numerics.toml"),
     "wcr_24.4": ("wcr", "arching_hopper.toml", []),
     "silo": ("run", "flat_silo.toml", []),
+    "silo_h20": ("run", "flat_silo.toml", ["hopper.cell_size=0.02"]),
+    "silo_h10": ("run", "flat_silo.toml", ["hopper.cell_size=0.01"]),
     "packing": ("sweep", "sweep_packing.toml"),
     "fill_mass": ("sweep", "sweep_fill_mass.toml"),
     "throughput": ("sweep", "sweep_throughput.toml"),
