@@ -353,7 +353,7 @@ def parse_control(text: str, test: str) -> Control:
     return Control(driven, constraints, note)
 
 
-@dataclass(eq=False)
+@dataclass(eq=False, kw_only=True)
 class Recording:
     """One element test: header metadata and columns (SI, compression positive).
 

@@ -79,7 +79,7 @@ class Wall(NamedTuple):
         return (-ty, tx)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class TriMesh:
     """Linear triangle mesh of the material domain with physical tags.
 

@@ -56,7 +56,7 @@ def mean_stress_from_vertical(sigma_v, K0: float = K0_THESIS) -> np.ndarray:
     return np.asarray(sigma_v, dtype=float) * (1.0 + 2.0 * K0) / 3.0
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class HsNResult:
     """``h_s`` (Pa) and ``n`` from Eq. 2.3, averaged over point pairs, with their spread.
 

@@ -110,7 +110,7 @@ def simple_shear_history(model, sigma_n: float, e0: float, shear_strain: float =
     return hist
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class CriticalShear:
     """The end of a long simple shear: ``tau/sigma_n``, the Lode angle (deg), void ratio."""
 
@@ -160,7 +160,7 @@ def critical_stress_ratio(model, sigma_n: float = 5e3, e0: float | None = None,
                          shear_strain=float(g))
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class PhiMapping:
     """``phi_c`` (deg, triaxial) whose simulated simple-shear critical ratio is ``tan(phi_rs)``."""
 

@@ -53,7 +53,7 @@ MIN_RELATIVE_NOISE = 1e-5
 _CACHE_SIZE = 256
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class DenoisedPath:
     """A denoised loading path (see the module docstring).
 
@@ -122,19 +122,21 @@ def _denoise(v: np.ndarray, t: np.ndarray, forced: tuple[int, ...] = (), *,
 
     m = v.size
     if m < NOISE_MIN_ROWS:
-        return DenoisedPath(v.copy(), False, 0.0, reason=f"{m} rows, fewer than "
-                            f"{NOISE_MIN_ROWS} to estimate the noise")
+        return DenoisedPath(values=v.copy(), applied=False, noise=0.0,
+                            reason=f"{m} rows, fewer than {NOISE_MIN_ROWS} to estimate the "
+                            "noise")
     if not (np.isfinite(v).all() and np.isfinite(t).all()) or (np.diff(t) <= 0).any():
-        return DenoisedPath(v.copy(), False, 0.0, reason="non-finite values or times not "
-                            "increasing")
+        return DenoisedPath(values=v.copy(), applied=False, noise=0.0,
+                            reason="non-finite values or times not increasing")
     dv = np.diff(v)
     if not timed and not forced and ((dv >= 0).all() or (dv <= 0).all()):
-        return DenoisedPath(v.copy(), False, 0.0, reason="monotonic: no reversal to ratchet on")
+        return DenoisedPath(values=v.copy(), applied=False, noise=0.0,
+                            reason="monotonic: no reversal to ratchet on")
     sigma = noise_level(v, t)
     scale = float(np.ptp(v))
     if scale <= 0.0 or sigma < MIN_RELATIVE_NOISE * scale:
-        return DenoisedPath(v.copy(), False, sigma, reason="noise below "
-                            f"{MIN_RELATIVE_NOISE:g} of the range")
+        return DenoisedPath(values=v.copy(), applied=False, noise=sigma,
+                            reason=f"noise below {MIN_RELATIVE_NOISE:g} of the range")
     y = (v - float(v.mean())) / scale
     x = (t - t[0]) / (t[-1] - t[0])
     s = sigma / scale
@@ -144,7 +146,8 @@ def _denoise(v: np.ndarray, t: np.ndarray, forced: tuple[int, ...] = (), *,
     out = fit * scale + float(v.mean())
     rms = float(np.sqrt(np.mean((out - v) ** 2)))
     corners = tuple(float(t[0] + k * (t[-1] - t[0])) for k in knots[1:-1])
-    return DenoisedPath(out, True, sigma, corners, holds, rms)
+    return DenoisedPath(values=out, applied=True, noise=sigma, corners=corners, holds=holds,
+                        rms=rms)
 
 
 def _partition(x: np.ndarray, y: np.ndarray, s: float, beta: float,

@@ -142,7 +142,7 @@ def _coerce(name: str, value: Any, meta: Mapping, source: str | None) -> Any:
 
 
 # --------------------------------------------------------------------------- the tables
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MaterialTable:
     """``[material]``: the constitutive model and its parameters."""
 
@@ -163,7 +163,7 @@ class MaterialTable:
     OWN = ("model", "params", "moisture_content", "d50")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class HopperTable:
     """``[hopper]``: a wedge hopper with a bin above it, or a flat silo (half angle 90 deg);
     plane strain, thesis sec. 2.5.1, 3.2.2, Fig. 2.11(a), 3.2(c)."""
@@ -213,7 +213,7 @@ class HopperTable:
     half: bool = key(True, kind=bool, doc="model the right half with a symmetry line")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class RampTable:
     """``[ramp]``: the inclined plane of thesis chapter 5 (sec. 5.2.1, Fig. 5.1): a storage box
     at the top of a ramp with a glued-particle (no-slip) base; the box's front wall is slid
@@ -252,7 +252,7 @@ class RampTable:
                                  "stays below this for 0.2 s")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class IntruderTable:
     """``[intruder]``: the axial intruder shear test of thesis sec. 2.4 (Fig. 2.7): rain-fall
     fill to H in a cylinder, a preload sigma_v through the lid, the inner lid removed, a piston
@@ -292,7 +292,7 @@ class IntruderTable:
                               "preload is ramped on (then held until at rest)")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class RunTable:
     """``[run]``: stages, stop rules, cadences and numerics."""
 
@@ -366,7 +366,7 @@ TABLES: dict[str, type] = {"material": MaterialTable, **GEOMETRIES, "run": RunTa
                            "output": OutputTable}
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Scenario:
     """A validated scenario: its kind (the geometry table present), the tables, where it came
     from (for relative paths and messages) and the name (the file's stem)."""

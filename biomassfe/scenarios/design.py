@@ -127,7 +127,7 @@ def throughput_scores(q_observed, q_predicted) -> tuple[float, float, float]:
     return rmse, mape, r2
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ThroughputFit:
     """Coefficients of Eq. 4.2 fitted by :func:`fit_throughput` and their scores.
 

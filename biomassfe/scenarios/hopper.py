@@ -67,7 +67,7 @@ _GEOMETRY_KEYS = {"half_angle_deg": "half_angle_deg", "outlet_width": "outlet_wi
                   "refine_outlet": "outlet_refinement", "bulk_density": "initial_density"}
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Samples(Recorder):
     """What the discharge recorder keeps (numpy-able lists; times from the opening)."""
 
@@ -562,9 +562,7 @@ class HopperDischarge(Experiment):
         x = solver.dmesh.gather_nodes(solver.x)
         if solver.comm.rank != 0:
             return None
-        loops = boundary_polylines(type(tm)(x, tm.cells, tm.cell_tags, tm.facets,
-                                            tm.facet_tags, dict(tm.names), tm.axisymmetric,
-                                            dict(tm.walls), dict(tm.params), tm.h, tm.refine))
+        loops = boundary_polylines(dataclasses.replace(tm, points=x))
         pts = np.concatenate(loops.polylines)
         tol = 0.5 * self.h_out
         off = np.ones(len(pts), dtype=bool)

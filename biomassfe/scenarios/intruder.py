@@ -53,7 +53,7 @@ def _smooth(s: float) -> float:
     return s * s * (3.0 - 2.0 * s)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class IntruderSamples(Recorder):
     t: list = field(default_factory=list)
     u: list = field(default_factory=list)       # m, intruder travel

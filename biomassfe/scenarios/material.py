@@ -20,7 +20,7 @@ from constitutive.parametersets import ParameterSet, resolve
 from .config import MaterialTable, Scenario, ScenarioError
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Material:
     """A resolved material.
 

@@ -52,7 +52,7 @@ __all__ = [
 
 
 # ====================================================================== discharge curve m_t(t)
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SteadyFlow:
     """A steady part of a discharge curve m_t(t).
 
@@ -162,7 +162,7 @@ def _line_fit(t: np.ndarray, m: np.ndarray) -> tuple[float, float, float]:
     return q, float(m.mean() + q * (t[0] - t.mean())), r2
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class _Rates:
     tg: np.ndarray  # uniform grid [s]
     r: np.ndarray  # local rate on the grid [kg/s]
@@ -194,7 +194,7 @@ def _rates(t: np.ndarray, m: np.ndarray, smooth: float | None, floor_fraction: f
     n_per_window = max(2.0, h / dt_med)
     sigma_r = sigma_m / (dt_med * math.sqrt(n_per_window ** 3 / 12.0))
     floor = max(floor_fraction * mean_rate, 3.0 * sigma_r, 1e-12)
-    return _Rates(tg, r, h, half, floor)
+    return _Rates(tg=tg, r=r, h=h, half=half, floor=floor)
 
 
 def _window(t, m, i0: int, i1: int, rates: _Rates) -> SteadyFlow:
@@ -549,7 +549,7 @@ REGION_NAMES = {
 }
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class MFIMap:
     """The MFI map of thesis sec. 4.3.1 (Fig. 4.3c, d): MFI over time and normalised height.
 

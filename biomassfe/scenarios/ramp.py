@@ -54,7 +54,7 @@ _GEOMETRY_KEYS = {"inclination_deg": "angle_deg", "ramp_length": "ramp_length",
                   "h": "cell_size", "refine_gate": "gate_refinement"}
 
 
-@dataclass
+@dataclass(kw_only=True)
 class RampSamples(Recorder):
     """The recorder's rows (times from the opening of the gate)."""
 

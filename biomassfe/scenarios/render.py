@@ -55,7 +55,7 @@ _INK = "#202020"
 _WALL = "#303030"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class FieldStyle:
     """How one written field is shown.
 
@@ -81,13 +81,18 @@ class FieldStyle:
 
 
 FIELDS: dict[str, FieldStyle] = {
-    "velocity": FieldStyle("speed\n(m/s)", 1.0, "viridis", "point", floor=0.0),
-    "density": FieldStyle("bulk density\n(kg/m³)", 1.0, "plasma", "cell", min_span=0.02),
-    "void_ratio": FieldStyle("void ratio\n(-)", 1.0, "plasma_r", "cell", min_span=0.02),
-    "pressure": FieldStyle("pressure p\n(kPa)", 1e-3, "cividis", "cell"),
-    "deviatoric_stress": FieldStyle("deviatoric\nstress q (kPa)", 1e-3, "magma", "cell"),
-    "stress_ratio": FieldStyle("M / M_c\n(-)", 1.0, "coolwarm", "cell", floor=0.0,
-                               min_top=1.25),
+    "velocity": FieldStyle(label="speed\n(m/s)", scale=1.0, cmap="viridis", center="point",
+                           floor=0.0),
+    "density": FieldStyle(label="bulk density\n(kg/m³)", scale=1.0, cmap="plasma",
+                          center="cell", min_span=0.02),
+    "void_ratio": FieldStyle(label="void ratio\n(-)", scale=1.0, cmap="plasma_r", center="cell",
+                             min_span=0.02),
+    "pressure": FieldStyle(label="pressure p\n(kPa)", scale=1e-3, cmap="cividis",
+                           center="cell"),
+    "deviatoric_stress": FieldStyle(label="deviatoric\nstress q (kPa)", scale=1e-3,
+                                    cmap="magma", center="cell"),
+    "stress_ratio": FieldStyle(label="M / M_c\n(-)", scale=1.0, cmap="coolwarm", center="cell",
+                               floor=0.0, min_top=1.25),
 }
 """The fields :func:`render_fields` knows, by the names FieldWriter writes."""
 
@@ -110,7 +115,7 @@ class OutputTime:
     path: Path
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Snapshot:
     """The contents of one written XDMF file.
 
@@ -207,7 +212,7 @@ def read_snapshot(path: str | Path) -> Snapshot:
         cells = hdf.read(topo.find("DataItem"), path).astype(np.int64).reshape(-1, 3)
         points = hdf.read(geom.find("DataItem"), path).astype(float)
         points = points.reshape(len(points), -1)[:, :2]
-        snap = Snapshot(math.nan, points, cells, source=str(path))
+        snap = Snapshot(time=math.nan, points=points, cells=cells, source=str(path))
         for parent in root.iter("Grid"):
             t = parent.find("Time")
             for attr in parent.findall("Attribute"):

@@ -66,7 +66,7 @@ class Case:
         return [f"{k}={config._toml_value(v)}" for k, v in items.items()]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Sweep:
     source: str
     scenario: Path
@@ -151,8 +151,8 @@ def load(path: str | Path) -> Sweep:
         if bad or c.get("type") not in ("series", "rate_vs_width", "contour"):
             raise ScenarioError("sweep.chart", c, "tables with type = series | rate_vs_width "
                                 "| contour and keys " + ", ".join(sorted(_CHART_KEYS)), src)
-    return Sweep(src, scen, parallel, dict(common), tuple(cases), tuple(charts),
-                 sw.get("name", path.stem))
+    return Sweep(source=src, scenario=scen, parallel=parallel, common=dict(common),
+                 cases=tuple(cases), charts=tuple(charts), name=sw.get("name", path.stem))
 
 
 def _done(folder: Path) -> dict | None:

@@ -113,10 +113,11 @@ def load(path) -> tuple[TriMesh, dict, dict]:
     if meta.get("format") != FORMAT:
         raise ValueError(f"{path}: checkpoint format {meta.get('format')!r}, expected {FORMAT}")
     walls = {k: Wall(tuple(p0), tuple(p1)) for k, (p0, p1) in meta["walls"].items()}
-    mesh = TriMesh(arrays["points"], arrays["cells"],
-                   np.full(len(arrays["cells"]), meta["names"].get("material", 1)),
-                   arrays["facets"], arrays["facet_tags"], meta["names"],
-                   meta["axisymmetric"], walls, meta["params"], meta["h"])
+    mesh = TriMesh(points=arrays["points"], cells=arrays["cells"],
+                   cell_tags=np.full(len(arrays["cells"]), meta["names"].get("material", 1)),
+                   facets=arrays["facets"], facet_tags=arrays["facet_tags"], names=meta["names"],
+                   axisymmetric=meta["axisymmetric"], walls=walls, params=meta["params"],
+                   h=meta["h"])
     return mesh, arrays, meta
 
 

@@ -55,9 +55,11 @@ def active_trimesh(template: TriMesh, points: np.ndarray, cells_gid: np.ndarray,
     bkey = set((boundary[:, 0] * n + boundary[:, 1]).tolist())
     keep = np.array([a * n + b in bkey for a, b in f.tolist()], dtype=bool)
     f, ftags = (f[keep], ftags[keep]) if len(f) else (f, ftags)
-    mesh = TriMesh(points[used], cells, np.full(len(cells), template.names.get("material", 1)),
-                   f, ftags, dict(template.names), axisymmetric, dict(template.walls),
-                   dict(template.params), template.h, template.refine)
+    mesh = TriMesh(points=points[used], cells=cells,
+                   cell_tags=np.full(len(cells), template.names.get("material", 1)),
+                   facets=f, facet_tags=ftags, names=dict(template.names),
+                   axisymmetric=axisymmetric, walls=dict(template.walls),
+                   params=dict(template.params), h=template.h, refine=template.refine)
     return mesh, used
 
 
@@ -118,9 +120,10 @@ def unpinch(mesh: TriMesh) -> TriMesh:
             for b2 in [b] + copies.get(b, []):
                 if tuple(sorted((a2, b2))) in edges:
                     facets[i] = (a2, b2)
-    return TriMesh(np.vstack(points), cells, mesh.cell_tags, facets, mesh.facet_tags,
-                   dict(mesh.names), mesh.axisymmetric, dict(mesh.walls), dict(mesh.params),
-                   mesh.h, mesh.refine)
+    return TriMesh(points=np.vstack(points), cells=cells, cell_tags=mesh.cell_tags,
+                   facets=facets, facet_tags=mesh.facet_tags, names=dict(mesh.names),
+                   axisymmetric=mesh.axisymmetric, walls=dict(mesh.walls),
+                   params=dict(mesh.params), h=mesh.h, refine=mesh.refine)
 
 
 @dataclass(kw_only=True)

@@ -32,7 +32,8 @@ def _sheared(m: TriMesh, gamma: float) -> TriMesh:
     """The same mesh after a simple shear x += gamma * y (area preserving)."""
     p = m.points.copy()
     p[:, 0] += gamma * p[:, 1]
-    return TriMesh(p, m.cells, m.cell_tags, m.facets, m.facet_tags, m.names, m.axisymmetric)
+    return TriMesh(points=p, cells=m.cells, cell_tags=m.cell_tags, facets=m.facets,
+                   facet_tags=m.facet_tags, names=m.names, axisymmetric=m.axisymmetric)
 
 
 @pytest.mark.parametrize(
@@ -88,7 +89,8 @@ def test_stretched_boundary_is_not_split_in_halves():
     # gmsh would cut a segment of 1.15 h into two of 0.58 h; the remesher rounds instead.
     m = column(0.2, 0.1, 0.02)
     p = m.points * [1.15, 1.0]
-    s = TriMesh(p, m.cells, m.cell_tags, m.facets, m.facet_tags, m.names, h=m.h)
+    s = TriMesh(points=p, cells=m.cells, cell_tags=m.cell_tags, facets=m.facets,
+                facet_tags=m.facet_tags, names=m.names, h=m.h)
     r = remesh(s)
     f = r.facets_of("base")
     seg = np.linalg.norm(r.points[f[:, 1]] - r.points[f[:, 0]], axis=1)
@@ -106,12 +108,14 @@ def test_remesh_carries_walls_params_and_sizing():
 def test_untagged_boundary_becomes_free_surface():
     m = column(0.2, 0.1, 0.02)
     keep = m.facet_tags != m.names["free_surface"]
-    bare = TriMesh(m.points, m.cells, m.cell_tags, m.facets[keep], m.facet_tags[keep], m.names)
+    bare = TriMesh(points=m.points, cells=m.cells, cell_tags=m.cell_tags, facets=m.facets[keep],
+                   facet_tags=m.facet_tags[keep], names=m.names)
     loops = boundary_polylines(bare)
     new = mesh_polygon(*loops)
     assert new.facet_length("free_surface") == pytest.approx(0.2, rel=1e-9)
     no_free = {k: v for k, v in m.names.items() if k != "free_surface"}
-    bare2 = TriMesh(m.points, m.cells, m.cell_tags, m.facets[keep], m.facet_tags[keep], no_free)
+    bare2 = TriMesh(points=m.points, cells=m.cells, cell_tags=m.cell_tags,
+                    facets=m.facets[keep], facet_tags=m.facet_tags[keep], names=no_free)
     tags = np.concatenate(boundary_polylines(bare2).tags)
     assert np.count_nonzero(tags == 0) > 0  # left untagged: no facets written for them
     assert len(mesh_polygon(*boundary_polylines(bare2)).facets) < len(new.facets)
@@ -220,12 +224,12 @@ def test_pinched_boundary_rejected():
     # Two triangles that share only a vertex: not a set of simple loops.
     p = np.array([[0, 0], [1, 0], [0.5, 0.5], [1, 1], [0, 1.0]])
     m = TriMesh(
-        p,
-        np.array([[0, 1, 2], [2, 3, 4]]),
-        np.ones(2, int),
-        np.zeros((0, 2), int),
-        np.zeros(0, int),
-        {"material": 1},
+        points=p,
+        cells=np.array([[0, 1, 2], [2, 3, 4]]),
+        cell_tags=np.ones(2, int),
+        facets=np.zeros((0, 2), int),
+        facet_tags=np.zeros(0, int),
+        names={"material": 1},
     )
     with pytest.raises(GeometryError) as err:
         boundary_polylines(m)

@@ -14,7 +14,8 @@ EQUI = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, math.sqrt(3) / 2]])
 
 def _one(points, axisymmetric=False):
     return TriMesh(
-        points, [[0, 1, 2]], [1], [[0, 1]], [11], {"material": 1, "free_surface": 11}, axisymmetric
+        points=points, cells=[[0, 1, 2]], cell_tags=[1], facets=[[0, 1]], facet_tags=[11],
+        names={"material": 1, "free_surface": 11}, axisymmetric=axisymmetric,
     )
 
 

@@ -50,8 +50,9 @@ def periodic_strip(width: float, height: float, nx: int, ny: int) -> TriMesh:
     base = [(node(i, 0), node(i + 1, 0)) for i in range(nx)]
     top = [(node(i + 1, ny), node(i, ny)) for i in range(nx)]
     tags = [T.FACET_TAGS["base"]] * nx + [T.FACET_TAGS["free_surface"]] * nx
-    return TriMesh(points, np.array(cells), np.ones(len(cells), dtype=int),
-                   np.array(base + top), np.array(tags), T.names_for("base", "free_surface"))
+    return TriMesh(points=points, cells=np.array(cells), cell_tags=np.ones(len(cells), dtype=int),
+                   facets=np.array(base + top), facet_tags=np.array(tags),
+                   names=T.names_for("base", "free_surface"))
 
 
 def bagnold(y, h, rho, prm, theta):
