@@ -29,6 +29,10 @@ _OPTIONS: dict[str, float] = {
     "General.Terminal": 0,
     "General.Verbosity": 2,
     "General.NumThreads": 1,
+    # report errors instead of throwing them: gmsh meshes the surfaces inside an OpenMP region,
+    # and an exception thrown there terminates the process (a remesh that fails must instead
+    # come back as an error the remesher can retry on); mesh_loops reads them from the logger
+    "General.AbortOnError": 0,
     "Mesh.Algorithm": 6,  # Frontal-Delaunay: good triangle shapes, deterministic in serial
     "Mesh.RandomSeed": 1,
     "Mesh.ElementOrder": 1,
@@ -45,6 +49,10 @@ _OPTIONS: dict[str, float] = {
 }
 
 _counter = itertools.count()
+
+
+class MeshingError(RuntimeError):
+    """gmsh could not mesh the loops it was given (its own error messages)."""
 
 
 def _gmsh_initialized(gmsh: Any) -> bool:
@@ -106,11 +114,14 @@ def gmsh_session() -> Iterator[Any]:
 
 
 def _set_sampling(gmsh: Any, field: int, n: int) -> None:
-    """Points per curve of a Distance field (option renamed in gmsh 4.11)."""
-    try:
-        gmsh.model.mesh.field.setNumber(field, "Sampling", n)
-    except Exception:
-        gmsh.model.mesh.field.setNumber(field, "NumPointsPerCurve", n)
+    """Points per curve of a Distance field (the option is "Sampling" from gmsh 4.11 on).
+
+    Chosen by version, not by trying one name and catching the error: gmsh reports errors
+    here without raising (``General.AbortOnError`` is 0), so a wrong name would go unnoticed.
+    """
+    version = (int(gmsh.GMSH_API_VERSION_MAJOR), int(gmsh.GMSH_API_VERSION_MINOR))
+    name = "Sampling" if version >= (4, 11) else "NumPointsPerCurve"
+    gmsh.model.mesh.field.setNumber(field, name, n)
 
 
 def mesh_loops(
@@ -210,7 +221,14 @@ def mesh_loops(
         for c, n in zip(np.array(ids)[short], pieces[short], strict=True):
             gmsh.model.mesh.setTransfiniteCurve(int(c), int(n) + 1)
 
-        gmsh.model.mesh.generate(2)
+        gmsh.logger.start()
+        try:
+            gmsh.model.mesh.generate(2)
+            errors = [m for m in gmsh.logger.get() if m.startswith("Error")]
+        finally:
+            gmsh.logger.stop()
+        if errors:
+            raise MeshingError("; ".join(errors))
 
         node_tags, coords, _ = gmsh.model.mesh.getNodes()
         node_tags = np.asarray(node_tags, dtype=np.int64)

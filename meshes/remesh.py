@@ -24,7 +24,7 @@ import numba
 import numpy as np
 
 from . import tags as _tags
-from ._gmsh import mesh_loops
+from ._gmsh import MeshingError, mesh_loops
 from .errors import GeometryError, check_positive, check_real
 from .trimesh import Refinement, TriMesh, Wall
 
@@ -119,7 +119,8 @@ def mesh_polygon(
     Raises
     ------
     GeometryError
-        For malformed or self-intersecting loops, negative tags, or bad sizes.
+        For malformed or self-intersecting loops, negative tags, bad sizes, or loops gmsh
+        cannot mesh (its messages in the error).
     """
     loops, loop_tags = _clean_loops(polylines, tags)
     scale = _scale(loops)
@@ -168,8 +169,12 @@ def mesh_polygon(
         for p in r.points:
             point_ref.append(((float(p[0]), float(p[1])), size, radius))
 
-    points, cells, segments, source = mesh_loops(loops, surfaces, h, curve_ref, point_ref,
-                                                 smoothing=smoothing)
+    try:
+        points, cells, segments, source = mesh_loops(loops, surfaces, h, curve_ref, point_ref,
+                                                     smoothing=smoothing)
+    except MeshingError as exc:
+        raise GeometryError("polylines", f"{len(loops)} loop(s)",
+                            f"loops gmsh can mesh (it said: {exc})") from exc
 
     seg_tags = np.array([loop_tags[i][j] for i, j in source], dtype=np.int64)
     keep = seg_tags > 0

@@ -90,3 +90,56 @@ def test_importing_meshes_loads_neither_gmsh_nor_dolfinx():
         "assert 'dolfinx' not in sys.modules, 'dolfinx imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, timeout=60)
+
+
+def test_a_surface_gmsh_cannot_mesh_is_an_error_not_the_end_of_the_process():
+    """gmsh meshes surfaces inside an OpenMP region, where an exception it throws terminates
+    the process (a remesh during a long run took the whole sweep down). Its errors must come
+    back as a Python exception carrying gmsh's message. Run in a child process, so that a
+    regression fails this test instead of killing the test session."""
+    code = (
+        "import numpy as np\n"
+        "from meshes._gmsh import MeshingError, mesh_loops\n"
+        "outer = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)\n"
+        "hole = np.array([[0.5, 0.5], [1.5, 0.5], [1.5, 0.6], [0.5, 0.6]], float)\n"
+        "try:\n"
+        "    mesh_loops([outer, hole], [[0, 1]], 0.1)\n"
+        "except MeshingError as exc:\n"
+        "    print('MeshingError', exc)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.startswith("MeshingError Error:"), done.stdout
+
+
+def test_mesh_polygon_reports_gmsh_failures_as_geometry_errors(monkeypatch):
+    """The remesher retries a failed remesh with a cleaned boundary on a GeometryError."""
+    import importlib
+
+    from meshes import GeometryError
+    from meshes._gmsh import MeshingError
+
+    def fail(*args, **kwargs):
+        raise MeshingError("Error: Unable to recover the edge 54 (6/10) on curve 5")
+
+    rm = importlib.import_module("meshes.remesh")  # the package exports a function of that name
+    monkeypatch.setattr(rm, "mesh_loops", fail)
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    with pytest.raises(GeometryError, match="Unable to recover the edge"):
+        rm.mesh_polygon([square], [np.ones(4, dtype=int)], 0.2)
+
+
+def test_the_generators_give_gmsh_nothing_it_reports_as_an_error():
+    """gmsh reports errors without raising (they would end the process inside its OpenMP
+    region), so an option it does not know (the Distance field's sampling, renamed in 4.11)
+    would pass unnoticed and change every refined mesh: none may be reported."""
+    gmsh.initialize(readConfigFiles=False)
+    try:
+        gmsh.logger.start()
+        hopper(30.0, 0.06, h=0.03)
+        errors = [m for m in gmsh.logger.get() if m.startswith("Error")]
+        gmsh.logger.stop()
+    finally:
+        gmsh.finalize()
+    assert not errors, errors
