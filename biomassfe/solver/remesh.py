@@ -402,6 +402,67 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
     raise AssertionError("unreachable")
 
 
+#: a detached body of material thinner than this many h on average (twice its area over its
+#: perimeter) and smaller than h^2 is a splash no cell can resolve: a remesh would mesh it again
+#: as it is, in slivers whose stable step stops the run (a small but sound cell, a few hundredths
+#: of h^2 coming off a flow's front, is some 0.1 h thick and stays)
+FRAGMENT_THICKNESS = 0.01
+
+
+def _bodies(cells: np.ndarray) -> np.ndarray:
+    """Label of the body (cells connected through shared edges) each cell belongs to."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(cells)
+    edges = np.sort(np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(n), 3)
+    order = np.lexsort((edges[:, 1], edges[:, 0]))
+    e, o = edges[order], owner[order]
+    shared = np.flatnonzero(np.all(e[1:] == e[:-1], axis=1))
+    graph = coo_matrix((np.ones(len(shared)), (o[shared], o[shared + 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def drop_fragments(solver, h: float) -> float:
+    """Remove the detached bodies of material thinner than :data:`FRAGMENT_THICKNESS` h
+    (collective), booking their mass in ``solver.dilute``, as material too thin to be a
+    continuum; returns the mass removed (kg, for the whole run's depth)."""
+    dm = solver.dmesh
+    x = dm.gather_nodes(solver.x)
+    parts = solver.comm.gather((solver.cell_gid, dm.node_gid[solver.cells]), root=0) \
+        if solver.comm.size > 1 else [(solver.cell_gid, dm.node_gid[solver.cells])]
+    drop = None
+    if solver.comm.rank == 0:
+        gid = np.concatenate([p[0] for p in parts])
+        cells = np.concatenate([p[1] for p in parts])
+        label = _bodies(cells)
+        q = x[cells]
+        area = 0.5 * np.abs(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]))
+        body_area = np.bincount(label, weights=area)
+        # the perimeter: the edges only one cell has
+        edges = np.sort(np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]]),
+                        axis=1)
+        _, first, count = np.unique(edges, axis=0, return_index=True, return_counts=True)
+        outer = first[count == 1]
+        length = np.linalg.norm(x[edges[outer, 0]] - x[edges[outer, 1]], axis=1)
+        perimeter = np.bincount(label[outer % len(cells)], weights=length,
+                                minlength=len(body_area))
+        thickness = 2.0 * body_area / np.maximum(perimeter, 1e-300)
+        small = (thickness < FRAGMENT_THICKNESS * h) & (body_area < h * h)
+        # never the whole material
+        drop = gid[small[label]] if small.any() and not small.all() else gid[:0]
+    if solver.comm.size > 1:
+        drop = solver.comm.bcast(drop, root=0)
+    if solver.dmesh.allreduce(len(drop)) == 0:
+        return 0.0
+    mask = np.isin(solver.cell_gid, drop)
+    mass = float(solver.dmesh.allreduce(float(solver.cell_mass[mask].sum())))
+    solver.dilute += mass
+    solver.remove_cells(mask)
+    return mass
+
+
 def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.0,
            conserve_mass: bool = True, min_gap: float = 0.05,
            smoothing: int | None = None, local_mass: bool = False) -> RemeshReport:
@@ -413,9 +474,12 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
     :func:`meshes.mesh_polygon`. ``local_mass``: keep the mass cell by cell
     (``conservative="local"`` of :func:`~biomassfe.fem.kernels.transfer.transfer_cell_state`:
     each old cell's mass goes to the new cells overlapping it) instead of by one global factor.
+    Detached bodies thinner than :data:`FRAGMENT_THICKNESS` h are removed first
+    (:func:`drop_fragments`, booked as dilute).
     """
     from biomassfe.fem.distributed import DistributedMesh
 
+    drop_fragments(solver, h if h is not None else (solver.dmesh.trimesh.h or solver.h_median))
     dm = solver.dmesh
     comm = solver.comm
     tm = dm.trimesh

@@ -3,7 +3,10 @@ cut at the crossing before remeshing: the fold goes, the material's outline stay
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import pytest
 
 import meshes
 from biomassfe.solver.remesh import _loop_area, untangle_loop
@@ -64,3 +67,38 @@ def test_two_bodies_that_touch_are_both_kept_the_smaller_parted():
     assert _loop_distance(parted, a) >= gap
     # it gave up a strip of about one boundary segment along the contact, not itself
     assert 0.9 * _loop_area(b) < _loop_area(parted) < _loop_area(b)
+
+
+def test_a_detached_fragment_below_a_cell_goes_as_dilute_not_into_slivers():
+    """A splash of material far smaller than a cell, flying clear of the rest, was meshed
+    again as it was at every remesh, in slivers 7 um thick whose stable step (8e-9 s) stopped
+    a full ramp run. It is removed before the remesh and its mass booked as dilute."""
+    pytest.importorskip("dolfinx")
+    import constitutive
+    from biomassfe.solver import Solver
+    from biomassfe.solver.remesh import _bodies, remesh
+
+    h = 0.05
+    block = meshes.column(0.2, 0.2, h)
+    # a thin wedge (tip angle ~0.1 deg, 60 um thick at most) 0.3 m away, in sliver cells
+    pts = np.array([[0.5, 0.5], [0.52, 0.50002], [0.54, 0.50004], [0.56, 0.50006],
+                    [0.5, 0.50012], [0.52, 0.50011], [0.54, 0.50010]])
+    sliver = np.array([[0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5], [2, 3, 6]])
+    n = len(block.points)
+    mesh = dataclasses.replace(
+        block, points=np.vstack([block.points, pts]),
+        cells=np.vstack([block.cells, sliver + n]),
+        cell_tags=np.concatenate([block.cell_tags, np.full(len(sliver), block.cell_tags[0])]))
+    labels = _bodies(mesh.cells)
+    assert len(np.unique(labels)) == 2
+    model = constitutive.get("linear_elastic", "linear-elastic-verification")
+    s = Solver(mesh, model, void_ratio=1.0)
+    m0 = s.total_mass()
+    far = s.x[s.cells].mean(axis=1)[:, 0] > 0.4  # the solver numbers the cells its own way
+    assert far.sum() == len(sliver)
+    frag = s.cell_mass[far].sum()
+    assert frag > 0
+    remesh(s, h)
+    assert s.n_cells < mesh.n_cells and s.x[s.cells][:, :, 1].max() < 0.3  # the block only
+    assert abs(s.dilute - frag) < 1e-12 * m0
+    assert abs(s.total_mass() + s.dilute - m0) < 1e-9 * m0
