@@ -94,9 +94,9 @@ def test_importing_meshes_loads_neither_gmsh_nor_dolfinx():
 
 def test_a_surface_gmsh_cannot_mesh_is_an_error_not_the_end_of_the_process():
     """gmsh meshes surfaces inside an OpenMP region, where an exception it throws terminates
-    the process (a remesh during a long run took the whole sweep down). Its errors must come
-    back as a Python exception carrying gmsh's message. Run in a child process, so that a
-    regression fails this test instead of killing the test session."""
+    the process (one failed remesh would end a whole sweep). Its errors must come back as a
+    Python exception carrying gmsh's message. Run in a child process, so that a regression
+    fails this test instead of killing the test session."""
     code = (
         "import numpy as np\n"
         "from meshes._gmsh import MeshingError, mesh_loops\n"

@@ -70,9 +70,9 @@ def test_two_bodies_that_touch_are_both_kept_the_smaller_parted():
 
 
 def test_a_detached_fragment_below_a_cell_goes_as_dilute_not_into_slivers():
-    """A splash of material far smaller than a cell, flying clear of the rest, was meshed
-    again as it was at every remesh, in slivers 7 um thick whose stable step (8e-9 s) stopped
-    a full ramp run. It is removed before the remesh and its mass booked as dilute."""
+    """A splash of material far thinner than a cell, flying clear of the rest, would be
+    meshed again as it is at every remesh, in slivers micrometres thick whose stable step
+    stops the run. It is removed before the remesh and its mass booked as dilute."""
     pytest.importorskip("dolfinx")
     import constitutive
     from biomassfe.solver import Solver
