@@ -409,13 +409,19 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
 FRAGMENT_THICKNESS = 0.01
 
 
+def _cell_edges(cells: np.ndarray) -> np.ndarray:
+    """The three edges of every cell, each as a sorted node pair: edge k of cell i is row
+    ``k * len(cells) + i``."""
+    return np.sort(np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]]), axis=1)
+
+
 def _bodies(cells: np.ndarray) -> np.ndarray:
     """Label of the body (cells connected through shared edges) each cell belongs to."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     n = len(cells)
-    edges = np.sort(np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]]), axis=1)
+    edges = _cell_edges(cells)
     owner = np.tile(np.arange(n), 3)
     order = np.lexsort((edges[:, 1], edges[:, 0]))
     e, o = edges[order], owner[order]
@@ -441,8 +447,7 @@ def drop_fragments(solver, h: float) -> float:
         area = 0.5 * np.abs(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]))
         body_area = np.bincount(label, weights=area)
         # the perimeter: the edges only one cell has
-        edges = np.sort(np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]]),
-                        axis=1)
+        edges = _cell_edges(cells)
         _, first, count = np.unique(edges, axis=0, return_index=True, return_counts=True)
         outer = first[count == 1]
         length = np.linalg.norm(x[edges[outer, 0]] - x[edges[outer, 1]], axis=1)
