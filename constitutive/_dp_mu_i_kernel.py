@@ -18,9 +18,13 @@ change the constants ``kappa`` and ``rate_factor``):
   ``return_map`` (same start, bracket, bisection rule, stopping test, iteration count) and the
   radial return ``sigma = -p I + (tau/tau_tr) s_tr``, plastic shear strain
   ``+= sqrt(2) kappa dlam``;
+* the tension cut-off: where the largest eigenvalue of the deviator, ``2 sqrt(J2/3) cos(theta)``
+  with ``cos(3 theta) = (3 sqrt(3)/2) J3 / J2^(3/2)`` (skipped where ``sqrt(2/3) |s| <= p``, its
+  upper bound), exceeds ``p > 0``, the deviator is scaled by ``p / lambda_max``, plastic shear
+  strain ``+= sqrt(2) |s| (1 - p/lambda_max) / (2G)``;
+* ``1 + e <- (1 + e) exp(dt tr D)``; where ``e > e_max`` the stress is 0, ``mu = mu(p = 0)``;
 * ``mu`` stored at the final pressure, ``inertial_number = gamma_dot d sqrt(rho_p/p)`` (0 where
-  ``p <= 0``), ``newton_iterations`` (0 for elastic and apex points), and
-  ``1 + e <- (1 + e) exp(dt tr D)``.
+  ``p <= 0``), ``newton_iterations`` (0 for elastic and apex points).
 
 The kernel updates the state arrays in place, one point at a time, and copies each point's old
 values into ``saved`` as it reads them, so that the caller can put the state back when the step
@@ -65,6 +69,7 @@ def packed(prm) -> np.ndarray:
         prm.tol,                                 # 16
         float(int(prm.max_iterations)),          # 17
         prm.kappa,                               # 18 tau = kappa |s|
+        prm.e_max,                               # 19 out of contact above
     ])
 
 
@@ -91,6 +96,8 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
     tan_psi, kappa2, sqrt2_kappa, rate_factor, tol = c[12], c[13], c[14], c[15], c[16]
     n_max = int(c[17])
     kappa = c[18]
+    e_max = c[19]
+    sqrt2_3 = math.sqrt(2.0 / 3.0)
     sqrt2 = math.sqrt(2.0)
     half_dt = 0.5 * dt
     n_fail = 0
@@ -279,6 +286,51 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
                 p_new = p
                 mu, _ = _friction(p, u, I_0, mu_s, dmu)
                 EPS[i] += sqrt2_kappa * dl
+        # tension cut-off: no principal stress in tension, the deviator scaled at fixed p
+        if p_new > 0.0:
+            b00 = s00 + p_new
+            b11 = s11 + p_new
+            b22 = s22 + p_new
+            nb2 = (b00 * b00 + b11 * b11 + b22 * b22 + s01 * s01 + s10 * s10
+                   + s02 * s02 + s20 * s20 + s12 * s12 + s21 * s21)
+            nb = math.sqrt(nb2)
+            if sqrt2_3 * nb > p_new:
+                x01 = 0.5 * (s01 + s10)
+                x02 = 0.5 * (s02 + s20)
+                x12 = 0.5 * (s12 + s21)
+                J2 = 0.5 * nb2
+                J3 = (b00 * (b11 * b22 - x12 * x12) - x01 * (x01 * b22 - x12 * x02)
+                      + x02 * (x01 * x12 - b11 * x02))
+                r = 1.5 * math.sqrt(3.0) * J3 / (J2 * math.sqrt(J2))
+                r = min(1.0, max(-1.0, r))
+                top = 2.0 * math.sqrt(J2 / 3.0) * math.cos(math.acos(r) / 3.0)
+                if top > p_new:
+                    f = p_new / top
+                    s00 = -p_new + f * b00
+                    s11 = -p_new + f * b11
+                    s22 = -p_new + f * b22
+                    s01 = f * s01
+                    s10 = f * s10
+                    s02 = f * s02
+                    s20 = f * s20
+                    s12 = f * s12
+                    s21 = f * s21
+                    EPS[i] += sqrt2 * nb * (1.0 - f) / (2.0 * G)
+        e = (1.0 + E[i]) * math.exp(dt * trD) - 1.0
+        E[i] = e
+        if e > e_max:
+            # looser than any packing of the grains: out of contact
+            s00 = 0.0
+            s01 = 0.0
+            s02 = 0.0
+            s10 = 0.0
+            s11 = 0.0
+            s12 = 0.0
+            s20 = 0.0
+            s21 = 0.0
+            s22 = 0.0
+            p_new = 0.0
+            mu, _ = _friction(0.0, u, I_0, mu_s, dmu)
         S[i, 0, 0] = s00
         S[i, 0, 1] = s01
         S[i, 0, 2] = s02
@@ -292,8 +344,6 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
         inr = gd * d * math.sqrt(rho / p_new) if p_new > 0.0 else 0.0
         INR[i] = inr
         IT[i] = it
-        e = (1.0 + E[i]) * math.exp(dt * trD) - 1.0
-        E[i] = e
         # x * 0 is NaN exactly where x is not finite (a plain sum could overflow)
         z = (s00 * 0.0 + s01 * 0.0 + s02 * 0.0 + s10 * 0.0 + s11 * 0.0 + s12 * 0.0
              + s20 * 0.0 + s21 * 0.0 + s22 * 0.0)

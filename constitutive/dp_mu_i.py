@@ -76,6 +76,31 @@ with ``u = gamma_dot d sqrt(rho_p)``, ``v = I_0 sqrt(p)`` -- the same as T7, wit
 apex: the stress is set to zero (grains out of contact carry no load). The stored inertial
 number is 0 where ``p = 0`` (undefined there).
 
+No principal stress in tension (cut-off). A cohesionless granulate carries no tension in any
+direction, but the cone ``tau <= mu p`` holds states with a tensile principal stress as soon
+as ``mu`` exceeds ``sqrt(3)/2 = 0.866`` (a deviator of triaxial-extension shape, ``s`` along
+``diag(-1, -1, 2)``, reaches ``sigma_max = 0`` at ``tau / p = sqrt(3)/2``; one of
+triaxial-compression shape, along ``diag(1, 1, -2)``, at ``sqrt(3)``; plane simple shear at 1). Table 5.2's ``mu_2 = tan 56 deg = 1.48`` is above
+that in the ``"tau"`` measure (in the literal ``"q"`` reading, ``q/p = mu`` stays below the
+triaxial-extension bound 1.5, so Table 5.1's cone never reaches tension). A flowing surface
+layer, where ``p`` is small and ``mu -> mu_2``, then carries tension, and every release of
+that tension through the apex dilates it: on the chapter 5 ramp half the material spread past
+a third of its charging density. So after the return the deviator is scaled at fixed ``p``,
+``s <- s p / lambda_max(s)`` where its largest eigenvalue exceeds ``p`` (``sigma_max = 0``):
+the radial return onto the intersection of the cone and the cut-off (both are star-shaped
+about the hydrostatic axis in the deviatoric plane), volume-preserving like the ``psi = 0``
+flow rule, the released deviator booked as plastic shear strain ``sqrt(2) |ds| / (2 G)``.
+
+Out of contact (``e_max``). A point looser than the loosest packing the grains can form has
+no grain skeleton and carries no stress, whatever its strain (the separated phase of
+Dunatunga & Kamrin 2015, J. Fluid Mech. 779, where the threshold is a density): after the
+void ratio is advanced, a point with ``e > e_max`` has zero stress, ``mu = mu(p = 0)`` and
+``I = 0``; once it is compacted back below ``e_max`` it builds stress again from zero. Without
+it, a point that dilated through the apex would be compacted elastically from whatever density
+it had reached and carry load at a fraction of any packing the grains can form. The pine set
+takes ``e_max = e_i0 = 1.38`` (181 kg/m3), the isotropic loosest state of the hypoplastic set
+of the same pine (Table 2.3).
+
 State variables: ``mu`` (mobilised friction coefficient ``mu(I)`` of the last step),
 ``inertial_number``, ``plastic_shear_strain`` (accumulated ``sqrt(2) |dev d eps_p|``, the
 engineering plastic shear strain in simple shear) and ``newton_iterations`` of the last step.
@@ -146,6 +171,8 @@ class DPMuIParameters:
     mu_s: float = bound(0.0, None, doc="quasi-static friction coefficient", default=0.8156)
     mu_2: float = bound(0.0, None, doc="upper friction coefficient (> mu_s)", default=1.4826)
     psi: float = bound(0.0, 90.0, lo_open=False, unit="deg", doc="dilation angle", default=0.0)
+    e_max: float = bound(0.0, None, doc="void ratio above which the grains are out of contact "
+                         "(no stress)", default=1.38)
     shear_measure: str = "tau"
     tol: float = bound(0.0, 1e-6, hi_open=False, doc="relative tolerance of the return",
                        default=1e-12)
@@ -269,7 +296,8 @@ def update_numpy(model: DPMuI, state: State, D, W, dt: float) -> None:
     """``model.update(state, D, W, dt)`` written as numpy array statements.
 
     This is the readable statement of the equations of the module docstring (Algorithm 1:
-    elastic trial, then :func:`return_map` on the plastic points, the apex rule for the rest)
+    elastic trial, then :func:`return_map` on the plastic points, the apex rule for the rest,
+    then the tension cut-off and the out-of-contact rule)
     that the compiled kernel of ``DPMuI.update`` evaluates point by point;
     ``tests/constitutive/test_dp_mu_i_kernel.py`` checks that both give the same state and
     the same errors, and ``benchmarks/bench_constitutive.py`` times both. It is not used by
@@ -316,11 +344,27 @@ def update_numpy(model: DPMuI, state: State, D, W, dt: float) -> None:
             p_new[ia] = 0.0
             mu[ia], _ = friction(prm, np.zeros(ia.size), gd[ia])
             state.plastic_shear_strain[ia] += math.sqrt(2.0) * ns[ia] / (2.0 * G[ia])
+    # no principal stress in tension: scale the deviator at fixed p onto sigma_max = 0
+    dev = deviator(trial)
+    top = np.linalg.eigvalsh(dev)[:, -1]
+    cut = (p_new > 0.0) & (top > p_new)
+    if cut.any():
+        ic = np.flatnonzero(cut)
+        factor = p_new[ic] / top[ic]
+        trial[ic] = -p_new[ic, None, None] * I3 + factor[:, None, None] * dev[ic]
+        norm = np.sqrt(np.einsum("nij,nij->n", dev[ic], dev[ic]))
+        state.plastic_shear_strain[ic] += math.sqrt(2.0) * norm * (1.0 - factor) / (2.0 * G[ic])
+    advance_void_ratio(state.void_ratio, D, dt)
+    # looser than any packing the grains can form: out of contact, no stress
+    loose = state.void_ratio > prm.e_max
+    if loose.any():
+        trial[loose] = 0.0
+        p_new[loose] = 0.0
+        mu[loose], _ = friction(prm, np.zeros(int(loose.sum())), gd[loose])
     state.stress = trial
     state.mu = mu
     state.inertial_number = prm.inertial_number(gd, p_new)
     state.newton_iterations = iters
-    advance_void_ratio(state.void_ratio, D, dt)
     check_finite(model.name, state)
 
 

@@ -111,7 +111,8 @@ def test_wave_speed_uses_E_of_p_and_bulk_density():
 @pytest.mark.parametrize("psi", [0.0, 10.0])
 @pytest.mark.parametrize("rate", [1e-3, 1.0, 100.0])
 def test_returned_stress_lies_on_the_yield_surface(psi, rate):
-    # |F| / (tau + mu_s p) < 1e-8 at every plastic point after the update (Eq. T6)
+    # every plastic point ends on the cone (|F| / (tau + mu_s p) < 1e-8, Eq. T6) or on the
+    # tension cut-off (largest principal stress 0), and none outside either
     m = pine(psi=psi)
     rng = np.random.default_rng(11)
     n = 200
@@ -126,11 +127,17 @@ def test_returned_stress_lies_on_the_yield_surface(psi, rate):
     p = -np.trace(st.stress, axis1=1, axis2=2) / 3
     F = m.yield_function(st.stress, D)
     scale = tau + m.params.mu_s * np.abs(p) + 1e-300
+    top = np.linalg.eigvalsh(st.stress)[:, -1]
     plastic = (st.plastic_shear_strain > 0) & (p > 0)
+    on_cone = np.abs(F) < 1e-8 * scale
+    on_cut = np.abs(top) < 1e-8 * scale
     assert plastic.sum() > 50
-    assert np.all(np.abs(F[plastic]) < 1e-8 * scale[plastic])
+    assert np.all((on_cone | on_cut)[plastic])
     assert np.all(F <= 1e-8 * scale)
+    assert np.all(top <= 1e-8 * scale)
     assert np.all(np.isfinite(st.stress))
+    # the cone reaches tension only where mu(I) > sqrt(3)/2: at the fast rate, not the slow
+    assert (on_cut & plastic & ~on_cone).any() == (rate >= 1.0)
 
 
 def test_newton_converges_quadratically():
@@ -194,8 +201,10 @@ RATES = [1e-3, 0.1, 1.0, 10.0, 100.0]
 
 @pytest.mark.parametrize("shear_rate", RATES)
 def test_steady_simple_shear_gives_tau_over_p_equal_mu_of_I(shear_rate):
-    # tau_xy / p = mu(I) of Eq. T7 within 1e-6 relative (the chosen shear measure); the
-    # symmetric part of simple shear, isochoric with psi = 0, keeps sigma_yy = -p_n
+    # tau_xy / p = mu(I) of Eq. T7 within 1e-6 relative (the chosen shear measure), up to 1:
+    # the symmetric part of simple shear, isochoric with psi = 0, keeps sigma_xx = sigma_yy =
+    # -p_n, so the Mohr circle reaches zero stress at tau = p and the tension cut-off holds
+    # tau_xy / p at 1 where mu(I) is larger (I above 2.5e-3 here)
     m = pine()
     p_n = 1000.0
     st = m.initial_state(1, -p_n * I3, 1.0)
@@ -204,7 +213,7 @@ def test_steady_simple_shear_gives_tau_over_p_equal_mu_of_I(shear_rate):
     for _ in range(30):  # 0.6 total shear; elastic limit ~0.25 at mu_2
         m.update(st, D, W, dt)
     ref = mu_T7(m.params, shear_rate, p_n)
-    assert st.stress[0, 0, 1] / p_n == pytest.approx(ref, rel=1e-6)
+    assert st.stress[0, 0, 1] / p_n == pytest.approx(min(ref, 1.0), rel=1e-6)
     assert st.stress[0, 1, 1] == pytest.approx(-p_n, rel=1e-12)
     assert st.mu[0] == pytest.approx(ref, rel=1e-12)
     I = shear_rate * 0.82e-3 * math.sqrt(430.0 / p_n)
@@ -212,8 +221,10 @@ def test_steady_simple_shear_gives_tau_over_p_equal_mu_of_I(shear_rate):
 
 
 def test_simple_shear_with_spin_keeps_the_invariant_ratio():
-    # with the spin of true simple shear the stress ratio |s|/(sqrt 2 p) = mu(I) still holds to
-    # 1e-6; the Jaumann rotation tilts the deviator by O(tau/G), so tau_xy/p is a few % lower
+    # with the spin of true simple shear the stress ratio |s|/(sqrt 2 p) = min(mu(I), 1) still
+    # holds to 1e-6 (the deviator stays in the plane, where its largest eigenvalue is
+    # |s|/sqrt 2: the cut-off at 1); the Jaumann rotation tilts it by O(tau/G), so tau_xy/p is
+    # a few % lower
     m = pine()
     p_n = 1000.0
     rates = np.array(RATES)
@@ -224,7 +235,7 @@ def test_simple_shear_with_spin_keeps_the_invariant_ratio():
             m.update(st, D, W, 0.02 / rate)
         s = st.stress[0] - np.trace(st.stress[0]) / 3 * I3
         p = -np.trace(st.stress[0]) / 3
-        ref = mu_T7(m.params, rate, p)
+        ref = min(mu_T7(m.params, rate, p), 1.0)
         assert math.sqrt(np.sum(s * s) / 2) / p == pytest.approx(ref, rel=1e-6)
         assert p == pytest.approx(p_n, rel=1e-12)
         assert 0.9 * ref < st.stress[0, 0, 1] / p < ref
@@ -241,3 +252,43 @@ def test_q_measure_is_the_literal_table_5_1_reading():
         m.update(st, D, W, 0.02)
     ref = mu_T7(m.params, math.sqrt(2.0 / 3.0) * rate, p_n)
     assert math.sqrt(3.0) * st.stress[0, 0, 1] / p_n == pytest.approx(ref, rel=1e-6)
+
+
+# -- cohesionless: no tension, no stress out of contact ---------------------------------------
+def test_extension_shaped_deviator_is_cut_off_at_zero_principal_stress():
+    # a deviator of triaxial-extension shape, along diag(-1, -1, 2) (tension positive),
+    # reaches sigma_max = 0 at tau/p = sqrt(3)/2; loaded fast (mu(I) -> mu_2 = 1.48) it would
+    # reach tau/p = 1.48 on the cone; the cut-off keeps it at sqrt(3)/2, at the same p
+    m = pine()
+    p0 = 1000.0
+    st = m.initial_state(1, -p0 * I3, 1.0)
+    D = np.zeros((1, 3, 3))
+    D[0] = np.diag([-1.0, -1.0, 2.0]) * 5.0  # isochoric, fast
+    for _ in range(40):
+        m.update(st, D, np.zeros_like(D), 2e-3)
+    S = st.stress[0]
+    p = -np.trace(S) / 3
+    s = S + p * I3
+    tau = math.sqrt(np.sum(s * s) / 2)
+    assert p == pytest.approx(p0, rel=1e-9)  # psi = 0: the cut-off keeps p
+    assert np.linalg.eigvalsh(S)[-1] == pytest.approx(0.0, abs=1e-9 * p0)
+    assert tau / p == pytest.approx(math.sqrt(3) / 2, rel=1e-9)
+    assert st.mu[0] > 1.4  # the rate's friction, which the cone alone would have allowed
+
+
+def test_point_looser_than_e_max_carries_no_stress_until_compacted_back():
+    m = pine()
+    st = m.initial_state(1, -500.0 * I3, 1.3)
+    D = np.zeros((1, 3, 3))
+    D[0] = 0.1 * I3  # dilate past e_max = 1.38: (1 + e) grows by exp(0.3 dt)
+    m.update(st, D, np.zeros_like(D), 0.2)
+    assert st.void_ratio[0] > m.params.e_max
+    assert np.all(st.stress == 0.0) and st.inertial_number[0] == 0.0
+    # compressed while still out of contact: no stress
+    m.update(st, -0.1 * D, np.zeros_like(D), 0.1)
+    assert st.void_ratio[0] > m.params.e_max and np.all(st.stress == 0.0)
+    # compacted back below e_max, it builds pressure again from zero
+    for _ in range(10):
+        m.update(st, -D, np.zeros_like(D), 0.05)
+    assert st.void_ratio[0] < m.params.e_max
+    assert -np.trace(st.stress[0]) / 3 > 0.0

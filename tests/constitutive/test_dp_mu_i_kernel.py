@@ -76,21 +76,34 @@ def test_kernel_gives_the_numpy_state(psi, measure):
     n, dt = 400, 1e-3
     model = pine(psi=psi, shear_measure=measure)
     stress, D, W = random_points(n, rng)
-    st = model.initial_state(n, stress, rng.uniform(0.6, 1.2, n))
+    # some points looser than e_max = 1.38: out of contact
+    st = model.initial_state(n, stress, rng.uniform(0.6, 1.5, n))
     ref = st.copy()
-    seen = {"elastic": 0, "plastic": 0, "apex": 0, "multi-iteration": 0}
+    seen = {"elastic": 0, "plastic": 0, "apex": 0, "multi-iteration": 0, "cut-off": 0,
+            "out of contact": 0}
     for _ in range(5):
         update_numpy(model, ref, D, W, dt)
         model.update(st, D, W, dt)
         assert_same(ref, st)
         it = ref.newton_iterations
         at_apex = np.all(ref.stress == 0.0, axis=(1, 2))
+        loose = ref.void_ratio > model.params.e_max
+        top = np.linalg.eigvalsh(ref.stress)[:, -1]
+        size = np.linalg.norm(ref.stress, axis=(1, 2))
         seen["plastic"] += int(np.sum(it > 0))
         seen["multi-iteration"] += int(np.sum(it > 1))
-        seen["apex"] += int(np.sum(at_apex))
+        seen["apex"] += int(np.sum(at_apex & ~loose))
         seen["elastic"] += int(np.sum((it == 0) & ~at_apex))
-    # every branch of the update was exercised
-    assert min(seen["elastic"], seen["plastic"], seen["apex"]) >= 50, seen
+        seen["cut-off"] += int(np.sum(~at_apex & (np.abs(top) < 1e-9 * size)))
+        seen["out of contact"] += int(np.sum(loose))
+        assert np.all(at_apex[loose])
+    # every branch of the update was exercised; in the literal "q" reading Table 5.2's cone
+    # (q/p <= mu_2 = 1.48 < 1.5) holds no tension, so nothing reaches the cut-off there
+    assert min(seen["elastic"], seen["plastic"], seen["apex"], seen["out of contact"]) >= 50, seen
+    if measure == "tau":
+        assert seen["cut-off"] >= 50, seen
+    else:
+        assert seen["cut-off"] == 0, seen
     if psi > 0.0:
         assert seen["multi-iteration"] >= 50, seen
     else:
@@ -121,7 +134,7 @@ def test_non_convergence_same_error_and_state_unchanged():
 
 def test_non_convergence_among_converged_points_restores_every_point():
     # mixed points after a few steps (mu, inertial number, plastic strain and iteration counts
-    # all set); with one iteration allowed 66 of the 300 dilatant returns fail, the first at
+    # all set); with one iteration allowed 51 of the 300 dilatant returns fail, the first at
     # point 5, so points before, between and after the failures were written and put back
     rng = np.random.default_rng(3)
     n = 300
@@ -132,7 +145,7 @@ def test_non_convergence_among_converged_points_restores_every_point():
         model.update(st, D, W, 1e-3)
     strict = pine(psi=10.0, max_iterations=1)
     msg = raises_alike(strict, st, D, W, 1e-3, ReturnMappingError)
-    assert msg.endswith("in 1 iterations at 66 point(s), first point 5")
+    assert msg.endswith("in 1 iterations at 51 point(s), first point 5")
 
 
 def test_non_finite_same_error_and_state_unchanged():

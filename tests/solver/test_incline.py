@@ -10,10 +10,16 @@ Forterre & Pouliquen 2006)::
 
 Tolerance 5 % of the surface speed at every node. The layer is a periodic strip
 (left and right nodes paired) whose mesh is Lagrangian across the layer and fixed along it
-(``ale_fixed``), exact for a flow uniform along the slope. The mu(I) parameters are the pine
-set (Table 5.2); the elasticity E(p) is made 100 times stiffer because Bagnold's solution is
+(``ale_fixed``), exact for a flow uniform along the slope. I_0, d and rho_p are the pine set's
+(Table 5.2); the elasticity E(p) is made 100 times stiffer because Bagnold's solution is
 the rigid-plastic limit: with the pine's soft E(p) the hypoelastic normal-stress differences
 (~tau / 2G, 4 % of p) shift mu by 2 % and, mu being steep in I near tan(theta), the speed by 20 %.
+The friction coefficients are those of glass beads (mu_s = 0.38, mu_2 = 0.64; Jop, Forterre &
+Pouliquen 2006), at theta = 27 deg: with the pine's mu_s = 0.82 a uniform flow needs tan(theta)
+between 0.82 and 1, where a cohesionless layer's Mohr circle nearly touches zero stress, and
+at the free surface (p -> 0) the velocity fluctuations' normal-stress differences take the top
+cells to the tension cut-off (``constitutive.dp_mu_i``), which lets them slide; the glass-bead
+cone (mu_2 < sqrt(3)/2) never reaches it, so this checks mu(I) alone.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from meshes import tags as T
 
 G = 9.81
 DEPTH = 0.05
-THETA = 45.0
+THETA = 27.0
 
 
 def periodic_strip(width: float, height: float, nx: int, ny: int) -> TriMesh:
@@ -64,9 +70,10 @@ def bagnold(y, h, rho, prm, theta):
 
 
 def test_layer_reaches_the_bagnold_profile():
-    ny, nx = 20, 2
+    ny, nx = 40, 2  # the free-surface node is within 8 % at 20 cells, 2.7 % at 40
     width = DEPTH / ny * nx
-    model = constitutive.get("dp_mu_i", "pine-dp-mu-i", E_ref=1.82e6, E_min=6.0e4)
+    model = constitutive.get("dp_mu_i", "pine-dp-mu-i", E_ref=1.82e6, E_min=6.0e4, mu_s=0.38,
+                             mu_2=0.64)
     prm = model.params
     th = math.radians(THETA)
     e0 = 1.0
@@ -86,7 +93,7 @@ def test_layer_reaches_the_bagnold_profile():
     column = np.flatnonzero(np.isclose(s.x0[:, 0], 0.0))
     column = column[np.argsort(s.x0[column, 1])]
     surface = []
-    for _ in s.steps(Stage(name="flow", duration=0.05, release=("gate",))):
+    for _ in s.steps(Stage(name="flow", duration=0.1, release=("gate",))):
         surface.append((s.t, s.v[column[-1], 0]))
     surface = np.array(surface)
     y, v = s.x[column, 1], s.v[column, 0]
