@@ -81,8 +81,9 @@ direction, but the cone ``tau <= mu p`` holds states with a tensile principal st
 as ``mu`` exceeds ``sqrt(3)/2 = 0.866`` (a deviator of triaxial-extension shape, ``s`` along
 ``diag(-1, -1, 2)``, reaches ``sigma_max = 0`` at ``tau / p = sqrt(3)/2``; one of
 triaxial-compression shape, along ``diag(1, 1, -2)``, at ``sqrt(3)``; plane simple shear at
-1). Table 5.2's ``mu_2 = tan 56 deg = 1.48`` is above that in the ``"tau"`` measure (in the literal ``"q"`` reading, ``q/p = mu`` stays below the
-triaxial-extension bound 1.5, so Table 5.1's cone never reaches tension). A flowing surface
+1). Table 5.2's ``mu_2 = tan 56 deg = 1.48`` is above that in the ``"tau"`` measure (in the
+literal ``"q"`` reading, ``q/p = mu`` stays below the triaxial-extension bound 1.5, so Table
+5.1's cone never reaches tension). A flowing surface
 layer, where ``p`` is small and ``mu -> mu_2``, then carries tension, and every release of
 that tension through the apex dilates it: on the chapter 5 ramp half the material spread past
 a third of its charging density. So after the return the deviator is scaled at fixed ``p``,
