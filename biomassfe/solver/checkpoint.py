@@ -25,12 +25,11 @@ FORMAT = 1
 
 
 def _gather_cells(solver, snap, theta):
-    local = {"gid": snap.cell_gid, "cells": solver.dmesh.node_gid[snap.cells],
+    # the snapshot's own mesh: it may predate a remesh that failed while setting up
+    local = {"gid": snap.cell_gid, "cells": snap.dmesh.node_gid[snap.cells],
              "mass": snap.cell_mass, "theta": theta}
-    # the patches of the cells the snapshot holds (it may predate a removal of cells)
-    patches = solver.patch_ids(snap.cell_gid)
-    if patches is not None:
-        local["patch"] = patches
+    if snap.patch is not None:
+        local["patch"] = snap.patch
     for nm in snap.state.names():
         local["state:" + nm] = getattr(snap.state, nm)
     parts = solver.comm.gather(local, root=0) if solver.comm.size > 1 else [local]
@@ -44,7 +43,7 @@ def _gather_cells(solver, snap, theta):
 def _write(solver, path, snap, theta, meta) -> None:
     from .remesh import active_trimesh
 
-    dm = solver.dmesh
+    dm = snap.dmesh
     xg = dm.gather_nodes(snap.x)
     vg = dm.gather_nodes(snap.v)
     merged = _gather_cells(solver, snap, theta)

@@ -202,6 +202,9 @@ class Snapshot:
         cells, cell_gid, cell_mass: their connectivity (local nodes), global numbers and fixed
             masses (kg).
         walls: each wall's ``state()`` (its displacement), in ``Solver.walls`` order.
+        dmesh: the distributed mesh the node and cell numbers refer to (a reference: a failure
+            while the solver sets up on a new mesh writes the snapshot of the old one).
+        patch: the global anti-locking patch of each cell, or None (``volumetric="patch"``).
     """
 
     step: int
@@ -216,6 +219,8 @@ class Snapshot:
     cell_gid: np.ndarray
     cell_mass: np.ndarray
     walls: tuple = ()
+    dmesh: Any = None
+    patch: np.ndarray | None = None
 
 
 class Solver:
@@ -912,7 +917,8 @@ class Solver:
             state=self.state.copy(), dt=self.dt, dt_prev=self.dt_prev,
             discharged=self.discharged, cells=self.cells.copy(),
             cell_gid=self.cell_gid.copy(), cell_mass=self.cell_mass.copy(),
-            walls=tuple(w.state() for w in self.walls))
+            walls=tuple(w.state() for w in self.walls), dmesh=self.dmesh,
+            patch=self.patch_ids(self.cell_gid))
 
     @property
     def last_good(self) -> Snapshot | None:

@@ -7,6 +7,7 @@ restart, which is rebuilt from the saved arrays only.)
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -127,3 +128,31 @@ def test_step_parts_are_timed_within_the_stage_time(column):
     assert np.all(parts > 0.0)
     assert parts.sum() <= s.wall_clock
     assert s.cost_per_cell_step() == pytest.approx(s.wall_clock / (50 * s.n_cells))
+
+
+def test_a_failure_while_setting_up_on_a_new_mesh_writes_the_old_meshes_last_good_state(
+        column, tmp_path):
+    # the step collapses on the new mesh before its first snapshot: what is written is the
+    # last good state of the mesh it was taken on (its node and cell numbers), not a mix
+    from biomassfe.fem.distributed import DistributedMesh
+
+    model = constitutive.get("linear_elastic", "linear-elastic-verification")
+    path = tmp_path / "last_good.npz"
+    s = Solver(column, model, void_ratio=1.0, gravity=(0, -9.81),
+               options=SolverOptions(failure_path=str(path), dt_collapse=0.5))
+    s.run(Stage(name="fall", duration=5 * s.dt))
+    good_step = s.last_good.step
+    new = meshes.column(0.1, 0.1, 0.02)
+    points = new.points.copy()
+    corner = new.cells[0]
+    points[corner[2]] = 0.5 * (points[corner[0]] + points[corner[1]]) + 1e-6  # a sliver
+    new = dataclasses.replace(new, points=points)
+    n = new.n_cells
+    state = model.initial_state(n, np.zeros((n, 3, 3)), 1.0)
+    with pytest.raises(SolverError, match="collapsed") as info:
+        s.rebuild(DistributedMesh(new, s.comm), state=state, velocity=np.zeros((new.n_points, 2)),
+                  cell_mass=np.full(n, 1e-3))
+    assert info.value.snapshot == str(path)
+    mesh, arrays, meta = load(path)
+    assert meta["step"] == good_step
+    assert mesh.n_cells == column.n_cells and mesh.n_points == column.n_points
