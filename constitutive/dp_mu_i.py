@@ -79,18 +79,18 @@ number is 0 where ``p = 0`` (undefined there).
 No principal stress in tension (cut-off). A cohesionless granulate carries no tension in any
 direction, but the cone ``tau <= mu p`` holds states with a tensile principal stress as soon as
 ``mu`` exceeds ``sqrt(3)/2 = 0.866`` (a deviator of triaxial-extension shape, ``s`` along
-``diag(-1, -1, 2)``, reaches ``sigma_max = 0`` at ``tau / p = sqrt(3)/2``; one of triaxial-
-compression shape, along ``diag(1, 1, -2)``, at ``sqrt(3)``; plane simple shear at 1). Table
-5.2's ``mu_2 = tan 56 deg = 1.48`` is above that in the ``"tau"`` measure (in the literal
+``diag(-1, -1, 2)``, reaches ``sigma_max = 0`` at ``tau / p = sqrt(3)/2``; one of
+triaxial-compression shape, along ``diag(1, 1, -2)``, at ``sqrt(3)``; plane simple shear at 1).
+Table 5.2's ``mu_2 = tan 56 deg = 1.48`` is above that in the ``"tau"`` measure (in the literal
 ``"q"`` reading, ``q/p = mu`` stays below the triaxial-extension bound 1.5, so Table 5.1's cone
 never reaches tension). A flowing surface layer, where ``p`` is small and ``mu -> mu_2``, then
 carries tension, and every release of that tension through the apex dilates it: on the chapter
 5 ramp half the material spread past a third of its charging density. So after the return the
 deviator is scaled at fixed ``p``, ``s <- s p / lambda_max(s)`` where its largest eigenvalue
 exceeds ``p`` (``sigma_max = 0``): the radial return onto the intersection of the cone and the
-cut-off (both are star-shaped about the hydrostatic axis in the deviatoric plane), volume-
-preserving like the ``psi = 0`` flow rule, the released deviator booked as plastic shear strain
-``sqrt(2) |ds| / (2 G)``.
+cut-off (both are star-shaped about the hydrostatic axis in the deviatoric plane),
+volume-preserving like the ``psi = 0`` flow rule, the released deviator booked as plastic shear
+strain ``sqrt(2) |ds| / (2 G)``.
 
 Out of contact (``e_max``). A point looser than the loosest packing the grains can form has
 no grain skeleton and carries no stress, whatever its strain (the separated phase of
