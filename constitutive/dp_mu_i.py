@@ -92,15 +92,17 @@ cut-off (both are star-shaped about the hydrostatic axis in the deviatoric plane
 volume-preserving like the ``psi = 0`` flow rule, the released deviator booked as plastic shear
 strain ``sqrt(2) |ds| / (2 G)``.
 
-Out of contact (``e_max``). A point looser than the loosest packing the grains can form has
-no grain skeleton and carries no stress, whatever its strain (the separated phase of
-Dunatunga & Kamrin 2015, J. Fluid Mech. 779, where the threshold is a density): after the
+Out of contact (``e_max``). Grains spread looser than they pack in steady flow have no
+load-bearing skeleton: the separated phase of Dunatunga & Kamrin (2015, J. Fluid Mech. 779),
+stress-free below the critical density, connected again once compacted back to it. After the
 void ratio is advanced, a point with ``e > e_max`` has zero stress, ``mu = mu(p = 0)`` and
-``I = 0``; once it is compacted back below ``e_max`` it builds stress again from zero. Without
-it, a point that dilated through the apex would be compacted elastically from whatever density
-it had reached and carry load at a fraction of any packing the grains can form. The pine set
-takes ``e_max = e_i0 = 1.38`` (181 kg/m3), the isotropic loosest state of the hypoplastic set
-of the same pine (Table 2.3).
+``I = 0``; compacted back below ``e_max`` it builds stress again from zero. Without it, a
+point that dilated through the apex would be compacted elastically from whatever density it
+had reached and carry load at a density the grains cannot bear load at, and a flowing layer
+loosens step by step (every apex release dilates it, elastic reloading does not undo it: DP
+has no contractancy). The pine set takes ``e_max = e_c0 = 1.06`` (209 kg/m3), the critical
+void ratio at vanishing pressure of the hypoplastic set of the same pine (Table 2.3), the
+density of steady shear flow where the pressure goes to zero.
 
 State variables: ``mu`` (mobilised friction coefficient ``mu(I)`` of the last step),
 ``inertial_number``, ``plastic_shear_strain`` (accumulated ``sqrt(2) |dev d eps_p|``, the
@@ -173,7 +175,7 @@ class DPMuIParameters:
     mu_2: float = bound(0.0, None, doc="upper friction coefficient (> mu_s)", default=1.4826)
     psi: float = bound(0.0, 90.0, lo_open=False, unit="deg", doc="dilation angle", default=0.0)
     e_max: float = bound(0.0, None, doc="void ratio above which the grains are out of contact "
-                         "(no stress)", default=1.38)
+                         "(no stress)", default=1.06)
     shear_measure: str = "tau"
     tol: float = bound(0.0, 1e-6, hi_open=False, doc="relative tolerance of the return",
                        default=1e-12)

@@ -76,13 +76,8 @@ def _run(args) -> int:
     if not args.scenario or args.out is None:
         return _err("run needs a SCENARIO file and --out DIR (see biomassfe run --help)")
     try:
-        if args.resume:
-            extra = [o for o in args.overrides
-                     if o.split(".", 1)[0].strip() not in ("run", "output")]
-            if extra:
-                raise ScenarioError(extra[0].split("=")[0], extra[0], "only run.* and output.* "
-                                    "keys may change when resuming (the rest is the saved "
-                                    "state)", "--resume")
+        # a resumed run checks that only run.* and output.* keys differ from the resolved
+        # scenario it started with (DIR/scenario.toml, which loads as it is)
         sc = config.load(args.scenario, args.overrides)
         summary = run(sc, args.out, resume=args.resume, overwrite=args.overwrite,
                       progress=not args.no_progress)

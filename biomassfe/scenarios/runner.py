@@ -70,6 +70,55 @@ def experiment(sc: Scenario):
     return experiment_class(sc.kind, sc.source or None)(sc)
 
 
+def check_resumed_scenario(sc: Scenario, out: Path) -> None:
+    """A resumed run continues the saved state: every key outside ``[run]`` and ``[output]``
+    must be what ``out/scenario.toml`` (the resolved scenario the run started with) says; the
+    first that is not is a :class:`ScenarioError` naming it, both values and the saved file."""
+    saved_file = out / "scenario.toml"
+    if not saved_file.is_file():
+        return
+    import tomllib
+
+    saved = config.read_toml(saved_file)
+    given = tomllib.loads(config.dump(_self_contained(sc)))
+    for table in sorted(set(saved) | set(given)):
+        if table in ("run", "output"):
+            continue
+        a, b = saved.get(table, {}), given.get(table, {})
+        for key in sorted(set(a) | set(b)):
+            if _differs(a.get(key), b.get(key)):
+                raise ScenarioError(
+                    f"{table}.{key}", b.get(key),
+                    f"{a.get(key)!r}, as in {saved_file} (the run being resumed; give the "
+                    "same scenario and --set values it was started with)", "--resume")
+
+
+def _self_contained(sc: Scenario) -> Scenario:
+    """``sc`` with a parameter file given relative to the scenario made absolute, so that the
+    resolved scenario a run folder keeps loads from there."""
+    import dataclasses
+
+    import constitutive
+
+    spec = sc.material.params
+    path = Path(spec)
+    if spec in constitutive.parameter_sets() or path.is_absolute():
+        return sc
+    full = (sc.folder / path).resolve()
+    if not full.is_file():
+        return sc
+    return dataclasses.replace(sc, material=dataclasses.replace(sc.material, params=str(full)))
+
+
+def _differs(a, b) -> bool:
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) \
+            and not isinstance(a, bool) and not isinstance(b, bool):
+        return not np.isclose(float(a), float(b), rtol=1e-12, atol=0.0)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) != len(b) or any(_differs(x, y) for x, y in zip(a, b, strict=True))
+    return a != b
+
+
 def prepare_folder(out: Path, *, resume: bool, overwrite: bool, comm=None) -> None:
     """Check (and on rank 0 create) the run folder; refuse to clobber results."""
     rank = 0 if comm is None else comm.rank
@@ -191,6 +240,8 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
         # the solver distributes rank 0's mesh; every rank must hold the same tags and walls
         exp.mesh = comm.bcast(exp.mesh if comm.rank == 0 else None, root=0)
     prepare_folder(out, resume=resume, overwrite=overwrite, comm=comm)
+    if resume:
+        check_resumed_scenario(sc, out)
     rank0 = comm.rank == 0
     r = sc.run
     show = r.progress if progress is None else progress
@@ -198,8 +249,9 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
         lambda *a: print(*a, file=sys.stderr, flush=True))
     if rank0 and not resume:
         header = (f"resolved scenario of {sc.source or '(no file)'}; every key with its value "
-                  "(defaults included)")
-        (out / "scenario.toml").write_text(config.dump(sc, header))
+                  "(defaults included); resume with: biomassfe run THIS_FILE --out "
+                  "THIS_FOLDER --resume")
+        (out / "scenario.toml").write_text(config.dump(_self_contained(sc), header))
     failure = out / "last_good.npz"
     phases = exp.phases()
     start_phase, phase_t0 = 0, None
@@ -421,11 +473,10 @@ def _failed(sc, exp, solver, out: Path, status: str, message: str, exc, wall0, *
 
 
 def _hint(out: Path, sc: Scenario, say, *, failed: bool) -> None:
-    src = sc.source or "SCENARIO.toml"
     if (out / "checkpoint.npz").exists():
         extra = (" (with e.g. --set run.time_step_safety=0.35 to retry more carefully)"
                  if failed else "")
         say(f"kept what was written in {out}; resume from the last checkpoint with:\n"
-            f"  biomassfe run {src} --out {out} --resume{extra}")
+            f"  biomassfe run {out / 'scenario.toml'} --out {out} --resume{extra}")
     else:
         say(f"kept what was written in {out}; no checkpoint was written yet: run again")

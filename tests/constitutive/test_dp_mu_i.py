@@ -278,9 +278,9 @@ def test_extension_shaped_deviator_is_cut_off_at_zero_principal_stress():
 
 def test_point_looser_than_e_max_carries_no_stress_until_compacted_back():
     m = pine()
-    st = m.initial_state(1, -500.0 * I3, 1.3)
+    st = m.initial_state(1, -500.0 * I3, 1.0)
     D = np.zeros((1, 3, 3))
-    D[0] = 0.1 * I3  # dilate past e_max = 1.38: (1 + e) grows by exp(0.3 dt)
+    D[0] = 0.1 * I3  # dilate past e_max = 1.06: (1 + e) grows by exp(0.3 dt)
     m.update(st, D, np.zeros_like(D), 0.2)
     assert st.void_ratio[0] > m.params.e_max
     assert np.all(st.stress == 0.0) and st.inertial_number[0] == 0.0

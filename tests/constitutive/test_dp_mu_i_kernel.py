@@ -76,8 +76,8 @@ def test_kernel_gives_the_numpy_state(psi, measure):
     n, dt = 400, 1e-3
     model = pine(psi=psi, shear_measure=measure)
     stress, D, W = random_points(n, rng)
-    # some points looser than e_max = 1.38: out of contact
-    st = model.initial_state(n, stress, rng.uniform(0.6, 1.5, n))
+    # some points looser than e_max = 1.06: out of contact
+    st = model.initial_state(n, stress, rng.uniform(0.6, 1.2, n))
     ref = st.copy()
     seen = {"elastic": 0, "plastic": 0, "apex": 0, "multi-iteration": 0, "cut-off": 0,
             "out of contact": 0}
@@ -134,8 +134,8 @@ def test_non_convergence_same_error_and_state_unchanged():
 
 def test_non_convergence_among_converged_points_restores_every_point():
     # mixed points after a few steps (mu, inertial number, plastic strain and iteration counts
-    # all set); with one iteration allowed 51 of the 300 dilatant returns fail, the first at
-    # point 5, so points before, between and after the failures were written and put back
+    # all set); with one iteration allowed 55 of the 300 dilatant returns fail, the first at
+    # point 1, so points before, between and after the failures were written and put back
     rng = np.random.default_rng(3)
     n = 300
     model = pine(psi=10.0)
@@ -145,7 +145,7 @@ def test_non_convergence_among_converged_points_restores_every_point():
         model.update(st, D, W, 1e-3)
     strict = pine(psi=10.0, max_iterations=1)
     msg = raises_alike(strict, st, D, W, 1e-3, ReturnMappingError)
-    assert msg.endswith("in 1 iterations at 51 point(s), first point 5")
+    assert msg.endswith("in 1 iterations at 55 point(s), first point 1")
 
 
 def test_non_finite_same_error_and_state_unchanged():

@@ -108,14 +108,16 @@ def test_stopping_thickness_falls_as_the_ramp_steepens(ramp_gentle, tmp_path):
     assert abs(steep["mass_balance_error"]) < 5e-3
 
 
-DP = ["material.model=dp_mu_i", "material.params=pine-dp-mu-i", "ramp.initial_density=242"]
+#: DP-mu(I) as the DP sweep runs it: a deposit that has stopped rings at 8-9 mm/s rms
+DP = ["material.model=dp_mu_i", "material.params=pine-dp-mu-i", "ramp.initial_density=242",
+      "ramp.flow_stop_speed=0.01"]
 
 
 def test_dp_mu_i_ramp_flow_stops_and_keeps_its_material_together(tmp_path):
     # DP-mu(I) (Table 5.2) at 29.5 deg: the flow stops with a deposit thinner than the flow, and
     # the material stays a continuum. Before the tension cut-off and the out-of-contact rule of
     # constitutive.dp_mu_i, 16.0 of 33.2 kg/m spread past a third of the charging density and
-    # were removed as dilute; now 1.7 (measured; G-B on the same run: 0.7-3.6)
+    # were removed as dilute; now 2.0 (measured; G-B on the same runs: 0.7-3.6)
     s = _run(tmp_path, "dp29.5", "inclined_plane.toml", RAMP + DP + ["ramp.angle_deg=29.5"])
     assert s["stop_reason"] == "stopped", s["stop_reason"]
     assert 0.0 < s["h_stop_m"] < s["h_std_m"]
