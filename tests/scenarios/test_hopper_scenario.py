@@ -112,6 +112,15 @@ def test_run_folder_outputs_and_resume(tmp_path):
     assert cont["discharge_time_s"] == pytest.approx(0.5, abs=0.02)
     assert cont["discharged_kg"] > first["discharged_kg"]
     assert abs(cont["mass_balance_error"]) < 5e-3
+    # only [run] and [output] may change: another outlet is another run, named as such
+    other = config.load(DEMOS / "pilot_hopper.toml",
+                        COARSE + ["run.discharge_time=0.6", "hopper.outlet_width=0.05"])
+    with pytest.raises(config.ScenarioError, match="hopper.outlet_width.*scenario.toml"):
+        run(other, out, resume=True, progress=False, quiet=True)
+    # the folder's own resolved scenario resumes it, whatever --set values it was started with
+    again = run(config.load(out / "scenario.toml", ["run.discharge_time=0.6"]), out,
+                resume=True, progress=False, quiet=True)
+    assert again["discharge_time_s"] == pytest.approx(0.6, abs=0.02)
 
 
 def test_a_failed_run_keeps_its_files_and_reports_no_results(tmp_path, monkeypatch):
