@@ -420,6 +420,10 @@ def _recover(exp, solver, exc, failure: Path, comm, remesher, r):
     kwargs["options"] = dataclasses.replace(kwargs["options"],
                                             safety=0.5 * solver.options.safety)
     new = restart(exc.snapshot, exp.material.model, comm=comm, **kwargs)
+    # the step is judged against the run's first one at the same safety: halving the safety
+    # halves every step, so a cell that was just above the collapse limit is not below it now
+    if new.dt0 is not None:
+        new.dt0 *= kwargs["options"].safety / solver.options.safety
     try:
         h = new.dmesh.trimesh.h
         remesh(new, h, None, 0.02 * (h or new.h_median), True, remesher.min_gap,

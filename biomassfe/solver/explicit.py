@@ -376,6 +376,8 @@ class Solver:
                 w.restore(wall_states[w.name])
         self._theta[:] = np.asarray(dilatation_rate)[self.cell_gid]
         self._internal_force()
+        # the last good state is this one, at its own time and step (not the set-up's t = 0)
+        self._take_snapshot()
 
     # ------------------------------------------------------------------ set-up helpers
     def _alloc(self, nc: int) -> None:

@@ -258,11 +258,27 @@ def test_a_numerical_failure_is_recovered_from_the_last_good_state(tmp_path, mon
         return original(self, damping)
 
     monkeypatch.setattr(Solver, "advance", failing)
+    from biomassfe.scenarios import runner
+
+    recover, seen = runner._recover, []
+
+    def watched(exp, solver, exc, *args):
+        new = recover(exp, solver, exc, *args)
+        seen.append((solver.dt0, new.dt0, new.t, new.last_good.t))
+        return new
+
+    monkeypatch.setattr(runner, "_recover", watched)
     sc = config.load(DEMOS / "pilot_hopper.toml", COARSE + ["run.discharge_time=0.5"])
     s = run(sc, tmp_path / "r", progress=False, quiet=True)
     assert s["status"] == "ok" and len(s["recoveries"]) == 1
     rec = s["recoveries"][0]
     assert "injected" in rec["error"] and rec["resumed_at_s"] < rec["time_s"]
+    # the recovered solver's last good state is at its own time (a second failure goes back
+    # there, not to t = 0), and its collapse limit follows the halved safety
+    (dt0_before, dt0_after, t_new, t_good), = seen
+    assert t_good == t_new == pytest.approx(rec["resumed_at_s"])
+    assert dt0_after == pytest.approx(0.5 * dt0_before)
+    monkeypatch.setattr(runner, "_recover", recover)
     assert s["discharge_time_s"] == pytest.approx(0.5, abs=0.02)
     assert abs(s["mass_balance_error"]) < 5e-3
     count["n"] = 0

@@ -82,6 +82,8 @@ def test_restart_continues_the_run(column, tmp_path):
     a.run(Stage(name="second", duration=0.02))
     b = restart(ck, model, **_bodies(column))
     assert b.t == pytest.approx(0.02 * (1 - 1e-9), abs=1e-9) and b.step < a.step
+    # what a failure right after the restart writes is the restarted state, not t = 0
+    assert (b.last_good.t, b.last_good.step) == (b.t, b.step)
     b.run(Stage(name="second", duration=0.02))
     assert b.step == a.step
     ga, gb = a.dmesh.gather_nodes(a.x), b.dmesh.gather_nodes(b.x)
