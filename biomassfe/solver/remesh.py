@@ -373,8 +373,9 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
     """Mesh the boundary of ``old`` again (:func:`meshes.mesh_polygon`). The boundary is kept
     as it is unless that fails (it folds onto itself) or leaves a cell thinner than ``gap``;
     then :func:`untangle_loop` cuts the folds of a boundary that crosses itself,
-    :func:`clean_loop` the thin features and :func:`separate_loops` a loop that touches
-    another, with a gap doubling up to ``8 gap``."""
+    :func:`clean_loop` the thin features (and :func:`untangle_loop` again the crossings that
+    dropping their vertices made) and :func:`separate_loops` a loop that touches another, with
+    a gap doubling up to ``8 gap``."""
     loops = meshes.boundary_polylines(unpinch(old))
     trial_gaps = [0.0, gap, 2 * gap, 4 * gap, 8 * gap]
     for attempt, g in enumerate(trial_gaps):
@@ -383,6 +384,8 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
             if g > 0:
                 xy, t = untangle_loop(xy, t)
             cxy, ct = clean_loop(xy, t, g) if g > 0 else (xy, t)
+            if g > 0:  # a dropped vertex's new segment can cross the loop: cut that too
+                cxy, ct = untangle_loop(cxy, ct)
             polys.append(cxy)
             tags.append(ct)
         if g > 0:

@@ -102,3 +102,25 @@ def test_a_detached_fragment_below_a_cell_goes_as_dilute_not_into_slivers():
     assert s.n_cells < mesh.n_cells and s.x[s.cells][:, :, 1].max() < 0.3  # the block only
     assert abs(s.dilute - frag) < 1e-12 * m0
     assert abs(s.total_mass() + s.dilute - m0) < 1e-9 * m0
+
+
+def test_cutting_thin_features_then_the_crossings_they_make_leaves_a_simple_loop():
+    # the free surface of a DP-mu(I) deposit on the 29.5 deg ramp (a last good state, 2 cm
+    # cells): simple as it is; dropping its thin features at 0.4 h joins two vertices across
+    # a fold, and the remesh failed there at every gap; cutting the crossings after the thin
+    # features leaves a loop that can be meshed
+    from pathlib import Path
+
+    from biomassfe.solver.remesh import clean_loop
+    from meshes.remesh import _check_simple
+
+    data = np.load(Path(__file__).parent.parent / "data" / "dp_ramp_surface_loop.npz")
+    xy, tags, h = data["xy"], data["tags"], float(data["h"])
+    _check_simple([xy], h)
+    cleaned, ctags = clean_loop(xy, tags, 0.4 * h)
+    with pytest.raises(meshes.GeometryError, match="meets"):
+        _check_simple([cleaned], h)
+    simple, stags = untangle_loop(cleaned, ctags)
+    _check_simple([simple], h)
+    assert len(simple) == len(stags) and len(simple) > 0.8 * len(cleaned)
+    assert abs(_loop_area(simple)) == pytest.approx(abs(_loop_area(xy)), rel=0.05)
