@@ -1,0 +1,278 @@
+"""Figures and numbers of the inclined-plane sweeps (thesis chapter 5) for docs/inclined_plane.md.
+
+Reads the sweep folders that ``biomassfe sweep`` wrote for the two models and the I_0 study:
+
+    cd demos/scenarios
+    mpirun -n 2 biomassfe sweep sweep_inclined_plane.toml --out ../../runs/ramp_sweep_full
+    mpirun -n 2 biomassfe sweep sweep_inclined_plane_dp.toml --out ../../runs/ramp_dp_full
+    mpirun -n 2 biomassfe sweep sweep_inclined_plane_dp_i0.toml --out ../../runs/ramp_dp_i0
+    cd ../.. && .venv/bin/python demos/ramp_report.py
+
+and draws, beside what the thesis states (its plotted points are not published as data):
+
+* ``ramp_models_h_stop.png``: the stopping thickness along the ramp for each angle, the mean
+  over the gate openings with their range as bars (Fig. 5.5a), and h_stop at the middle
+  against the angle (Fig. 5.6c), both models;
+* ``ramp_froude.png``: Fr against h_std / h_stop with a least-squares line per model, beside
+  the thesis's DP-mu(I) slope 0.214 (Fig. 5.7a), over the runs whose deposit at the middle
+  is at least half a cell thick (a thinner one is not resolved);
+* ``ramp_dp_i0.png``: DP-mu(I) with I_0 from the low to the high end of Table 5.2's range
+  (Fig. 5.8): h_stop and the top velocity against the angle.
+
+A case that failed or did not stop is left out of a figure and listed; nothing is filled in.
+The numbers go to stdout as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+#: thesis sec. 5.3.5: slope of Fr against h_std / h_stop for DP-mu(I) (Fig. 5.7a)
+THESIS_SLOPE = 0.214
+MIDDLE = 0.61
+
+
+def _float(v):
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return None
+    return x if np.isfinite(x) else None
+
+
+def cases(folder: Path) -> list[dict]:
+    """Every case of a sweep folder: its table row, with the summary's profiles where it ran."""
+    table = folder / "table.csv"
+    if not table.is_file():
+        return []
+    out = []
+    with table.open() as f:
+        for row in csv.DictReader(f):
+            s = folder / "cases" / row["case"] / "summary.json"
+            summary = json.loads(s.read_text()) if s.is_file() else {}
+            resolved = folder / "cases" / row["case"] / "scenario.toml"
+            cell = (tomllib.loads(resolved.read_text())["ramp"]["cell_size"]
+                    if resolved.is_file() else None)
+            out.append({"row": row, "summary": summary,
+                        "theta": float(row["ramp.angle_deg"]),
+                        "h0": _float(row.get("ramp.gate_opening_m")),
+                        "I_0": _float(row.get("material.I_0")),
+                        "cell_size": cell,
+                        "ok": row["status"] == "ok",
+                        "stopped": row["status"] == "ok"
+                        and row["stop_reason"] in ("stopped", "empty")})
+    return out
+
+
+def _value(c, key):
+    return _float(c["row"].get(key))
+
+
+def left_out(cs) -> list[str]:
+    """The cases a figure cannot use, with why."""
+    out = []
+    for c in cs:
+        if not c["ok"]:
+            out.append(f"{c['row']['case']}: failed ({c['row'].get('error', '')[:90]})")
+        elif not c["stopped"]:
+            out.append(f"{c['row']['case']}: not stopped by the end of the run")
+    return out
+
+
+def resolved_deposit(c) -> bool:
+    """A stopped case whose deposit at the middle is at least half a cell thick: a thinner
+    h_stop is below what the mesh resolves, and h_std / h_stop from it is noise."""
+    h = _value(c, "h_stop_m")
+    return (c["stopped"] and h is not None and c["cell_size"] is not None
+            and h >= 0.5 * c["cell_size"])
+
+
+def froude_fit(cs) -> dict | None:
+    """Least squares Fr = beta h_std / h_stop + gamma over the cases with a resolved
+    deposit (:func:`resolved_deposit`)."""
+    pts = [(_value(c, "h_std_over_h_stop"), _value(c, "froude")) for c in cs
+           if resolved_deposit(c)]
+    pts = [(x, y) for x, y in pts if x is not None and y is not None]
+    if len(pts) < 4:  # a line through three points says nothing of its shape
+        return {"points": len(pts), "slope": None, "intercept": None, "r": None}
+    x, y = np.array(pts).T
+    A = np.stack([x, np.ones_like(x)], axis=1)
+    (beta, gamma), *_ = np.linalg.lstsq(A, y, rcond=None)
+    r = float(np.corrcoef(x, y)[0, 1]) if np.std(x) > 0 and np.std(y) > 0 else None
+    return {"points": len(pts), "slope": float(beta), "intercept": float(gamma), "r": r,
+            "x_range": [float(x.min()), float(x.max())]}
+
+
+def _empty(c) -> bool:
+    """The run ended with less than 1 % of the material on the rig: no deposit, h_stop = 0."""
+    return c["ok"] and c["row"]["stop_reason"] == "empty"
+
+
+def by_angle(cs, key):
+    """{theta: (mean, min, max, n)} of ``key`` over the stopped cases (h0 varies); an empty
+    rig has h_stop = 0."""
+    out = {}
+    for th in sorted({c["theta"] for c in cs}):
+        v = [0.0 if key == "h_stop_m" and _empty(c) else _value(c, key)
+             for c in cs if c["theta"] == th and c["stopped"]]
+        v = [x for x in v if x is not None]
+        if v:
+            out[th] = (float(np.mean(v)), float(min(v)), float(max(v)), len(v))
+    return out
+
+
+def profiles(cs):
+    """{theta: (x, mean, min, max)} of the h_stop profiles over the stopped cases."""
+    out = {}
+    for th in sorted({c["theta"] for c in cs}):
+        rows = [[0.0] * 6 if _empty(c) else c["summary"].get("h_stop_profile_m") for c in cs
+                if c["theta"] == th and c["stopped"]]
+        rows = [r for r in rows if r]
+        if rows:
+            x = np.asarray(cs[0]["summary"].get("layers_m") or np.linspace(0, 1.22, 6))
+            a = np.array(rows, dtype=float)
+            out[th] = (x, a.mean(0), a.min(0), a.max(0))
+    return out
+
+
+def fig_h_stop(models: dict, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12.0, 4.4), dpi=110)
+    ax, bx = fig.add_subplot(121), fig.add_subplot(122)
+    styles = {"G-B hypoplastic": ("^", "-"), "DP-mu(I)": ("o", "--")}
+    colours = {29.5: "tab:blue", 34.0: "tab:orange", 37.0: "tab:green", 40.0: "tab:red"}
+    for name, cs in models.items():
+        marker, line = styles.get(name, ("s", ":"))
+        for th, (x, m, lo, hi) in profiles(cs).items():
+            ax.errorbar(x, 1e3 * m, yerr=[1e3 * (m - lo), 1e3 * (hi - m)], marker=marker,
+                        linestyle=line, color=colours.get(th, "k"), capsize=3,
+                        label=f"{name}, {th:g} deg")
+        mid = by_angle(cs, "h_stop_m")
+        if mid:
+            th = np.array(list(mid))
+            m, lo, hi = (np.array([mid[t][k] for t in th]) for k in range(3))
+            bx.errorbar(th, 1e3 * m, yerr=[1e3 * (m - lo), 1e3 * (hi - m)], marker=marker,
+                        linestyle=line, capsize=3, label=name)
+    ax.set_xlabel("x along the ramp [m]")
+    ax.set_ylabel("h_stop [mm]")
+    ax.set_title("stopping thickness along the ramp (thesis Fig. 5.5a);\n"
+                 "mean over h0 = 0.25-0.35 m, bars: their range", fontsize=9)
+    ax.legend(fontsize=6, ncol=2)
+    bx.axvline(37.0, color="0.6", lw=0.8)
+    bx.set_xlabel("ramp angle theta [deg]")
+    bx.set_ylabel(f"h_stop at x = {MIDDLE} m [mm]")
+    bx.set_title("at the middle of the ramp (thesis Fig. 5.6c; plane flow from ~37 deg)",
+                 fontsize=9)
+    bx.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def fig_froude(models: dict, fits: dict, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.6), dpi=110)
+    ax = fig.add_subplot(111)
+    sc = None
+    for (name, cs), marker in zip(models.items(), ("^", "o", "s"), strict=False):
+        pts = [(_value(c, "h_std_over_h_stop"), _value(c, "froude"), c["theta"]) for c in cs
+               if resolved_deposit(c)]
+        pts = [p for p in pts if p[0] is not None and p[1] is not None]
+        if not pts:
+            continue
+        x, y, th = np.array(pts).T
+        sc = ax.scatter(x, y, c=th, marker=marker, cmap="viridis", vmin=29.5, vmax=40,
+                        label=name, edgecolors="k", linewidths=0.4)
+        f = fits.get(name)
+        if f and f["slope"] is not None:
+            xs = np.linspace(f["x_range"][0], f["x_range"][1], 2)
+            ax.plot(xs, f["slope"] * xs + f["intercept"], "k--" if "DP" in name else "k:",
+                    lw=1, label=f"{name}: slope {f['slope']:.3f} (r = {f['r']:.2f})")
+            if "DP" in name:
+                xm, ym = float(np.mean(x)), float(np.mean(y))
+                ax.plot(xs, ym + THESIS_SLOPE * (xs - xm), color="tab:red", lw=1,
+                        label=f"thesis DP-mu(I) slope {THESIS_SLOPE} (through our mean)")
+    if sc is not None:
+        fig.colorbar(sc, ax=ax, label="theta [deg]")
+    ax.set_xlabel("h_std / h_stop")
+    ax.set_ylabel("Fr = v_top / sqrt(g h_std)")
+    ax.set_title("Froude scaling (thesis Fig. 5.7a), runs with h_stop >= half a cell",
+                 fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def fig_i0(cs, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11.0, 4.2), dpi=110)
+    ax, bx = fig.add_subplot(121), fig.add_subplot(122)
+    for i0 in sorted({c["I_0"] for c in cs if c["I_0"] is not None}):
+        sub = [c for c in cs if c["I_0"] == i0 and c["stopped"]]
+        sub.sort(key=lambda c: c["theta"])
+        th = [c["theta"] for c in sub]
+        ax.plot(th, [1e3 * (_value(c, "h_stop_m") or 0.0) for c in sub], "o-",
+                label=f"I_0 = {i0:g}")
+        bx.plot(th, [_value(c, "v_top_m_s") for c in sub], "o-", label=f"I_0 = {i0:g} (top)")
+        bx.plot(th, [_value(c, "v_runout_m_s") for c in sub], "x:",
+                label=f"I_0 = {i0:g} (run-out)")
+    ax.set_xlabel("ramp angle theta [deg]")
+    ax.set_ylabel(f"h_stop at x = {MIDDLE} m [mm]")
+    ax.set_title("DP-mu(I) with one I_0 for every angle (thesis Fig. 5.8b);\n"
+                 "Table 5.2's calibrated I_0 runs from 3e-4 to 8e-3 with theta", fontsize=9)
+    ax.legend(fontsize=8)
+    bx.set_xlabel("ramp angle theta [deg]")
+    bx.set_ylabel("velocity [m/s]")
+    bx.set_title("steady top velocity and run-out velocity (thesis Fig. 5.8c)", fontsize=9)
+    bx.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--gb", type=Path, default=Path("runs/ramp_sweep_full"))
+    ap.add_argument("--dp", type=Path, default=Path("runs/ramp_dp_full"))
+    ap.add_argument("--i0", type=Path, default=Path("runs/ramp_dp_i0"))
+    ap.add_argument("--out", type=Path, default=Path("docs/img"))
+    args = ap.parse_args(argv)
+    models = {name: cases(folder) for name, folder in
+              (("G-B hypoplastic", args.gb), ("DP-mu(I)", args.dp))}
+    models = {k: v for k, v in models.items() if v}
+    i0 = cases(args.i0)
+    if i0:  # the set's own I_0 = 9e-4 at the same gate, from the DP grid
+        same_gate = [dict(c, I_0=9e-4) for c in models.get("DP-mu(I)", [])
+                     if c["h0"] is not None and abs(c["h0"] - 0.31) < 1e-9]
+        i0 = i0 + [c for c in same_gate if c["theta"] in {x["theta"] for x in i0}]
+    numbers = {"left_out": {k: left_out(v) for k, v in {**models, "I_0 study": i0}.items()}}
+    fits = {k: froude_fit(v) for k, v in models.items()}
+    numbers["froude_fit"] = fits
+    numbers["h_stop_middle_mm"] = {
+        k: {f"{th:g}": [round(1e3 * x, 1) for x in v[:3]] + [v[3]]
+            for th, v in by_angle(cs, "h_stop_m").items()} for k, cs in models.items()}
+    args.out.mkdir(parents=True, exist_ok=True)
+    if models:
+        fig_h_stop(models, args.out / "ramp_models_h_stop.png")
+        fig_froude(models, fits, args.out / "ramp_froude.png")
+    if i0:
+        fig_i0(i0, args.out / "ramp_dp_i0.png")
+        numbers["I_0_study"] = [
+            {"theta": c["theta"], "I_0": c["I_0"], "stopped": c["stopped"],
+             "h_stop_mm": None if _value(c, "h_stop_m") is None
+             else round(1e3 * _value(c, "h_stop_m"), 1),
+             "v_top_m_s": _value(c, "v_top_m_s"), "v_runout_m_s": _value(c, "v_runout_m_s")}
+            for c in i0]
+    print(json.dumps(numbers, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
