@@ -44,14 +44,23 @@ L0 = 0.05
 G = 9.81
 
 
+#: the out-of-contact void ratio of these materials: the pine set's e_max = 1.06 is its own
+#: critical void ratio; the columns here are charged at e0 = 1.0 as a numerical material, and
+#: the checks are of mu(I) alone (Lube's scaling is a continuum result), so the separation is
+#: put above any state the collapse reaches
+E_MAX = 3.0
+
+
 def glass_beads():
     return constitutive.get("dp_mu_i", "pine-dp-mu-i", mu_s=0.38, mu_2=0.64, I_0=0.279,
-                            d=0.5e-3, particle_density=2450.0, E_ref=1.0e6, E_min=5.0e4)
+                            d=0.5e-3, particle_density=2450.0, E_ref=1.0e6, E_min=5.0e4,
+                            e_max=E_MAX)
 
 
 def sand():
     return constitutive.get("dp_mu_i", "pine-dp-mu-i", mu_s=0.60, mu_2=0.86, I_0=0.279,
-                            d=0.5e-3, particle_density=2650.0, E_ref=1.0e6, E_min=5.0e4)
+                            d=0.5e-3, particle_density=2650.0, E_ref=1.0e6, E_min=5.0e4,
+                            e_max=E_MAX)
 
 
 def column_solver(aspect: float, h: float, model=None, rough_base: bool = False):
