@@ -30,6 +30,11 @@ principal stress is capped at the cut-off. This is a Rankine return whose flow d
 stress only lowers ``f``, so the result stays admissible for both surfaces. ``None`` (default)
 leaves only the apex ``c cot(phi)`` as the tensile limit.
 
+Optional dilation cut-off ``dilation_cutoff`` (a void ratio): a constant ``psi > 0`` dilates a
+shearing zone without end, where a granulate stops dilating at its critical state; from this
+void ratio on the return uses ``psi = 0`` (the dilation cut-off of FLAC's Mohr-Coulomb practice,
+there on porosity). ``None`` (default): ``psi`` always.
+
 Internal variables: ``plastic_volumetric_strain`` (``tr eps_p``, dilation positive) and
 ``plastic_shear_strain`` (accumulated ``eps_p,max - eps_p,min`` of each increment, the
 engineering maximum plastic shear strain).
@@ -79,6 +84,8 @@ class MohrCoulombParameters:
     particle_density: float = bound(0.0, None, unit="kg/m3", doc="particle (solid) density",
                                     default=430.0)
     tension_cutoff: float | None = None  # Pa, >= 0; None: no cut-off besides the apex
+    #: void ratio at which the dilation stops (psi = 0 from there on); None: psi always
+    dilation_cutoff: float | None = None
 
     def __post_init__(self):
         check_bounds(self, "mohr_coulomb")
@@ -93,6 +100,14 @@ class MohrCoulombParameters:
                 ok = False
             if not ok:
                 raise ParameterError("tension_cutoff", t, "None or [0, inf) Pa", "mohr_coulomb")
+        e = self.dilation_cutoff
+        if e is not None:
+            try:
+                ok = math.isfinite(float(e)) and float(e) > 0.0
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ParameterError("dilation_cutoff", e, "None or (0, inf)", "mohr_coulomb")
 
     @property
     def apex(self) -> float:
@@ -211,7 +226,12 @@ class MohrCoulomb(MaterialModel):
         code = np.zeros(state.n, dtype=np.int8)
         new = sig.copy()
         if plastic.any():
-            new[plastic], code[plastic] = _return_principal(sig[plastic], K, G, sphi, spsi, cc)
+            # no dilation once the void ratio has reached the cut-off (the critical state)
+            loose = (np.zeros(state.n, dtype=bool) if p.dilation_cutoff is None
+                     else state.void_ratio >= p.dilation_cutoff)
+            for mask, sp in ((plastic & ~loose, spsi), (plastic & loose, 0.0)):
+                if mask.any():
+                    new[mask], code[mask] = _return_principal(sig[mask], K, G, sphi, sp, cc)
         if p.tension_cutoff is not None:
             cut = new[:, 0] > p.tension_cutoff
             if cut.any():

@@ -245,6 +245,24 @@ def test_mohr_coulomb_plastic_dilatancy_matches_psi(pset):
     assert st.plastic_shear_strain[0] == pytest.approx(dep.max() - dep.min(), rel=1e-9)
 
 
+def test_mohr_coulomb_stops_dilating_at_the_cutoff_void_ratio():
+    # the pine set dilates at psi = 5 deg up to e = 1.06 (dilation_cutoff) and not beyond:
+    # the same main-plane return from a looser state is isochoric (psi = 0)
+    out = {}
+    for e0 in (1.0, 1.1):
+        m = constitutive.get("mohr_coulomb", "pine-mohr-coulomb")
+        st = m.initial_state(1, np.diag([-1000.0, -800.0, -2500.0]), e0)
+        D = np.zeros((1, 3, 3))
+        D[0] = np.diag([0.05, 0.0, -0.05])
+        assert m.update(st, D, ZERO, 1.0).return_type[0] == 1
+        out[e0] = st.plastic_volumetric_strain[0] / st.plastic_shear_strain[0]
+    assert m.params.dilation_cutoff == 1.06
+    assert out[1.0] == pytest.approx(math.sin(math.radians(5.0)), rel=1e-9)
+    assert out[1.1] == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ParameterError, match="dilation_cutoff"):
+        constitutive.get("mohr_coulomb", "pine-mohr-coulomb", dilation_cutoff=-1.0)
+
+
 def triaxial_compression(m, p_cell, rate=0.02, dt=1.0, steps=60):
     """Drained triaxial compression (axial z) at constant cell pressure, vectorised over points.
 
