@@ -92,13 +92,15 @@ def dp_case(n: int, psi: float, plastic: bool):
     if not plastic:
         # compression with shear (the hypoplastic loading): tau grows slower than mu_s p
         return model, stress, loading(n, rate=1.0)
-    # isochoric simple shear at 1/s from tau = mu_2 p (beyond the cone at any I): the first
-    # step returns onto the cone and every later trial lies beyond it again
+    # isochoric simple shear at 0.1/s from tau = mu_2 p (beyond the cone at any I): the first
+    # step returns onto the cone and every later trial lies beyond it again. At 0.1/s mu(I) =
+    # 0.85, so the cone binds before the tension cut-off (tau = p in plane shear); at 1/s
+    # mu(I) = 1.07 and the points would sit on the cut-off instead
     stress[0, 1] = stress[1, 0] = model.params.mu_2 * p0
     D = np.zeros((n, 3, 3))
-    D[:, 0, 1] = D[:, 1, 0] = 0.5
+    D[:, 0, 1] = D[:, 1, 0] = 0.05
     W = np.zeros((n, 3, 3))
-    W[:, 0, 1], W[:, 1, 0] = 0.5, -0.5
+    W[:, 0, 1], W[:, 1, 0] = 0.05, -0.05
     return model, stress, (D, W)
 
 
