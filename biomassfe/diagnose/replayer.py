@@ -268,6 +268,12 @@ def _fast_replay(model, recording: Recording) -> Recording:
                          for s_, e_, d_, a_ in zip(subs, exact, dt, allow, strict=True))
         stages.append(dataclasses.replace(stage, row_fractions=fr, substeps=subs, table=table))
         kept_rows += (a + rows).tolist()
+        # the next stage's first row is counted from this stage's last target, also for a
+        # component whose control kind changes there (a stress start for a strain target or
+        # the reverse): that over-counts the switch row's steps, which is what a switch needs.
+        # Measured on 40 lab-profile recordings (synthetic.make_case seeds 0-9): fast against
+        # exact replay at most 1.6e-4 of each column's range; starting such a component from
+        # the stage's own first target instead gives up to 4.0e-2 (an oedometer)
         start = np.asarray(stage.table, dtype=float)[-1]
         a += m
     prog = dataclasses.replace(prog, stages=tuple(stages))
