@@ -114,7 +114,7 @@ class IntruderShear(Experiment):
         return (0.0, self.g.intruder_speed)
 
     def solver_kwargs(self, failure_path=None) -> dict:
-        from biomassfe.solver import Fix, Pressure, RigidWall
+        from biomassfe.solver import Fix, Pressure, RigidWall, SinkLine
         from biomassfe.solver.explicit import SolverOptions
 
         g, mw = self.g, self.mesh.walls
@@ -142,7 +142,11 @@ class IntruderShear(Experiment):
                              dilute_void_ratio=3.0 * (1.0 + self.e0) - 1.0,
                              failure_path=None if failure_path is None else str(failure_path),
                              record_every=10 ** 9)
-        return {"walls": walls, "fixes": fixes, "loads": loads, "options": opts}
+        # the cell is closed below: material two cells under the base has leaked past the
+        # piston (a node through its face, a numerical leak) and falls with nothing to stop
+        # it; it is removed there and booked (``leaked_kg``), not left to fall for ever
+        sinks = [SinkLine((0.0, -2.0 * g.cell_size), name="below_base")]
+        return {"walls": walls, "fixes": fixes, "loads": loads, "sinks": sinks, "options": opts}
 
     def make_solver(self, failure_path=None, comm=None):
         from biomassfe.solver import Solver
@@ -248,8 +252,9 @@ class IntruderShear(Experiment):
             "intruder_speed_m_s": self.g.intruder_speed, "stop_reason": stop_reason,
             "initial_void_ratio": self.e0, "initial_density_kg_m3": self.rho0,
             "initial_density_from": self.e0_from, "charge_kg": self.charge_kg,
-            "mass_balance_error": (a["m_inside"][-1] + solver.dilute - a["m_inside"][0])
-            / a["m_inside"][0],
+            "leaked_kg": float(solver.discharged),
+            "mass_balance_error": (a["m_inside"][-1] + solver.dilute + solver.discharged
+                                   - a["m_inside"][0]) / a["m_inside"][0],
         }
         return out, {"smoothed": fs}
 
@@ -264,7 +269,9 @@ class IntruderShear(Experiment):
                 f"at u_y = {1e3 * s['peak_at_m']:.1f} mm, residual {s['residual_force_N']:.1f} N"
                 + ("" if not w else f" ({s['residual_over_weight']:.2f} x the weight above "
                    f"the intruder, {w:.1f} N)"),
-                f"  mass balance {s['mass_balance_error']:.1e}"]
+                f"  mass balance {s['mass_balance_error']:.1e}"
+                + (f"; {s['leaked_kg']:.2g} kg leaked below the base (removed)"
+                   if s.get("leaked_kg") else "")]
 
     def progress_figures(self, solver) -> dict:
         s = self.samples

@@ -73,6 +73,8 @@ def test_intruder_peak_force_rises_with_the_preload(intruder_runs):
         assert s["peak_force_N"] > s["residual_force_N"]
         assert 0.0 < s["peak_at_m"] < 0.015
         assert abs(s["mass_balance_error"]) < 5e-3
+        # what leaks past the piston is removed below the base and booked, a trace of it
+        assert 0.0 <= s["leaked_kg"] < 1e-2 * s["charge_kg"]
         u = np.asarray(s["force_curve"])[:, 0]
         assert u[0] == pytest.approx(0.0, abs=1e-4) and u[-1] == pytest.approx(0.015, abs=1e-3)
         text = "\n".join(experiment_class(s["kind"]).summary_lines(s))
