@@ -133,6 +133,6 @@ def test_flows_of_a_loose_charge_keep_to_the_densest_state_and_remesh_cell_by_ce
     hopper = experiment(config.load(DEMOS / "pilot_hopper.toml"))
     assert ramp.e0 > ramp.material.model.params.e_d0
     assert ramp.material.model.densest_limit and ramp.remesh_local_mass
-    assert shear.remesh_local_mass and not shear.material.model.densest_limit
+    assert shear.remesh_local_mass and shear.material.model.densest_limit
     # the hopper keeps the numerics its documented studies were measured with
     assert not hopper.material.model.densest_limit and not hopper.remesh_local_mass
