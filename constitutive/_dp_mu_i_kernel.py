@@ -224,22 +224,14 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
         scale = tau_tr + mu_s * abs(p_tr) + 1e-300
         it = 0
         p_new = p_tr
+        unloaded = False  # the apex, or out of contact: zero stress below
         if F > tol * scale:
             h = 2.0 * G * kappa2
             a = K * tan_psi
             if p_tr + a * tau_tr / h <= 0.0:
                 # apex: grains out of contact carry no load
-                s00 = 0.0
-                s01 = 0.0
-                s02 = 0.0
-                s10 = 0.0
-                s11 = 0.0
-                s12 = 0.0
-                s20 = 0.0
-                s21 = 0.0
-                s22 = 0.0
+                unloaded = True
                 p_new = 0.0
-                mu, _ = _friction(0.0, u, I_0, mu_s, dmu)
                 EPS[i] += sqrt2 * ns / (2.0 * G)
             else:
                 # bracketed Newton iteration on dlam (return_map)
@@ -318,8 +310,8 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
                     EPS[i] += sqrt2 * nb * (1.0 - f) / (2.0 * G)
         e = (1.0 + E[i]) * math.exp(dt * trD) - 1.0
         E[i] = e
-        if e > e_max:
-            # looser than any packing of the grains: out of contact
+        if unloaded or e > e_max:
+            # at the apex, or looser than the grains bear load at: no stress
             s00 = 0.0
             s01 = 0.0
             s02 = 0.0
