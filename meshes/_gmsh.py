@@ -264,7 +264,7 @@ def mesh_loops(
     cells = new_index[cells_g]
     segments = new_index[segs_g]
     if segments.size and segments.min() < 0:
-        raise RuntimeError("gmsh produced a boundary segment whose nodes no triangle uses")
+        raise MeshingError("gmsh produced a boundary segment whose nodes no triangle uses")
 
     cells = orient_ccw(points, cells)
     segments = orient_facets(cells, segments, len(points))
@@ -315,7 +315,9 @@ def orient_ccw(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     a, b, c = (points[cells[:, i]] for i in range(3))
     signed = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     if np.any(signed == 0.0):
-        raise RuntimeError("gmsh produced a degenerate (zero-area) triangle")
+        # a mesh that cannot be used, like one gmsh reports an error for (the remesher tries
+        # again; a run does not stop on it)
+        raise MeshingError("gmsh produced a degenerate (zero-area) triangle")
     out = cells.copy()
     flip = signed < 0
     out[flip, 1], out[flip, 2] = cells[flip, 2], cells[flip, 1]

@@ -130,6 +130,22 @@ def test_mesh_polygon_reports_gmsh_failures_as_geometry_errors(monkeypatch):
         rm.mesh_polygon([square], [np.ones(4, dtype=int)], 0.2)
 
 
+def test_an_unusable_mesh_from_gmsh_is_a_meshing_error():
+    """A zero-area triangle in gmsh's output is a MeshingError, as gmsh's own errors are, so
+    that the remesher tries again instead of the run stopping (a DP-mu(I) ramp run ended on a
+    bare RuntimeError from it)."""
+    from meshes._gmsh import MeshingError, orient_ccw
+
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [0.0, 1.0]])
+    good = np.array([[0, 1, 3]])
+    np.testing.assert_array_equal(orient_ccw(points, good), good)
+    flipped = orient_ccw(points, good[:, ::-1])  # clockwise in, counter-clockwise out
+    a, b, c = points[flipped[0]]
+    assert (b - a)[0] * (c - a)[1] - (b - a)[1] * (c - a)[0] > 0.0
+    with pytest.raises(MeshingError, match="degenerate"):
+        orient_ccw(points, np.array([[0, 1, 3], [0, 1, 2]]))
+
+
 def test_the_generators_give_gmsh_nothing_it_reports_as_an_error():
     """gmsh reports errors without raising (they would end the process inside its OpenMP
     region), so an option it does not know (the Distance field's sampling, renamed in 4.11)
