@@ -92,11 +92,6 @@ class HopperDischarge(Experiment):
     """
 
     kind = "hopper"
-    #: the hopper studies of docs/hopper.md were measured with a remesh that keeps the mass by
-    #: a global factor and without the densest-state limit; cell by cell moves the pilot
-    #: hopper's q_m from 4.05 to 4.28 kg/s, the limit to 4.14: both wait for the studies' rerun
-    remesh_local_mass = False
-    densest_limit = False
 
     def __init__(self, sc: Scenario):
         super().__init__(sc)

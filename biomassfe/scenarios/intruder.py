@@ -69,11 +69,6 @@ class IntruderShear(Experiment):
 
     kind = "intruder"
     mirror = True  # the (r, z) half plane is drawn as the whole section
-    #: a loose charge's points do not compact below the densest state, as on the ramp (the
-    #: shipped run once failed with it at 17 mm of travel, a cell crushed at the piston's
-    #: corner; it runs through since material leaking past the piston is removed below the
-    #: base and a recovery restarts from its own time)
-    densest_limit = True
 
     def __init__(self, sc: Scenario):
         super().__init__(sc)

@@ -134,5 +134,6 @@ def test_flows_of_a_loose_charge_keep_to_the_densest_state_and_remesh_cell_by_ce
     assert ramp.e0 > ramp.material.model.params.e_d0
     assert ramp.material.model.densest_limit and ramp.remesh_local_mass
     assert shear.remesh_local_mass and shear.material.model.densest_limit
-    # the hopper keeps the numerics its documented studies were measured with
-    assert not hopper.material.model.densest_limit and not hopper.remesh_local_mass
+    # one set of numerics for every rig: the hopper's loose charge too
+    assert hopper.e0 > hopper.material.model.params.e_d0
+    assert hopper.material.model.densest_limit and hopper.remesh_local_mass
