@@ -11,6 +11,9 @@ Parts (``--part``, default all), each printing figures and ratios:
 * ``ranks``: the same run under ``mpirun -n 2`` (the mesh distributed by DOLFINx), speed-up.
 * ``wcr``: ``biomassfe wcr demos/scenarios/arching_hopper.toml --tol 0.0005`` under
   ``mpirun -n 2`` (each round tries two widths at once), wall time and runs.
+* ``air``: the pilot hopper with the air in the pores (``material.pore_air = true``,
+  :mod:`biomassfe.solver.pore_air`) on one core, its cost and breakdown beside the dry run's
+  (the ``pilot`` part, run first if it was not asked for).
 
 Targets (the hopper issue): the pilot hopper under 90 s on one core; W_cr to +-0.5 mm in under
 10 minutes on 2 ranks.
@@ -108,13 +111,13 @@ def report_pilot(s: dict, label: str) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", default="pilot,ranks,wcr")
+    ap.add_argument("--part", default="pilot,ranks,wcr,air")
     args = ap.parse_args(argv)
     parts = set(args.part.split(","))
     with tempfile.TemporaryDirectory(prefix="bench_hopper_") as d:
         tmp = Path(d)
         serial = None
-        if "pilot" in parts or "ranks" in parts:
+        if parts & {"pilot", "ranks", "air"}:
             serial = pilot(tmp, 1)
             report_pilot(serial, "pilot hopper, 1 core")
             ok = serial["wall_s"] < 90.0
@@ -123,6 +126,13 @@ def main(argv=None) -> int:
             two = pilot(tmp, 2)
             report_pilot(two, "pilot hopper, 2 ranks")
             print(f"  speed-up of 2 ranks over 1: {serial['wall_s'] / two['wall_s']:.2f}")
+        if "air" in parts:
+            air = run_scenario(PILOT, tmp / "pilot_air", 1, sets=["material.pore_air=true"])
+            report_pilot(air, "pilot hopper with pore air, 1 core")
+            per = air["cost_per_cell_step_s"] / serial["cost_per_cell_step_s"]
+            print(f"  against the dry run: {air['wall_s'] / serial['wall_s']:.2f} x the wall "
+                  f"time, {per:.2f} x the cost per cell-step, q_m "
+                  f"{air['q_m_kg_s'] / serial['q_m_kg_s']:.3f} x")
         if "wcr" in parts:
             out = tmp / "wcr"
             wall = _run(["mpirun", "-n", "2", PY, "-m", "biomassfe.cli", "wcr", str(ARCH),

@@ -100,7 +100,9 @@ def _print_summary(s: dict, out) -> None:
 
     if MPI.COMM_WORLD.rank != 0:
         return
-    lines = [f"{s['scenario']}: {s['model']} ({s['params']}), {s['cells']} cells, "
+    air = s.get("pore_air")
+    air = f", pore air (d = {1e3 * air['particle_size_m']:.2g} mm)" if air else ""
+    lines = [f"{s['scenario']}: {s['model']} ({s['params']}){air}, {s['cells']} cells, "
              f"{s['steps']} steps, {s['wall_s']:.1f} s wall, stopped: {s['stop_reason']}"]
     lines += experiment_class(s["kind"]).summary_lines(s)
     lines.append(f"  results in {out}/ (summary.json, history.csv, plots/, pictures/, fields/)")

@@ -156,11 +156,16 @@ class MaterialTable:
                                          "30 %); default: the parameter set's own, if any. "
                                          "Gives the effective solid flux, Eqs. 6.3-6.4")
     d50: float = key(1.0e-3, lo=0.0, hi=0.1, unit="m", doc="median particle size d50 (Table "
-                     "4.1: as-ground pine-1 1.00 mm), for the throughput Eq. 4.5")
+                     "4.1: as-ground pine-1 1.00 mm), for the throughput Eq. 4.5 and the "
+                     "pore air's permeability")
+    pore_air: bool = key(False, kind=bool, doc="the air in the pores: Darcy flow through the "
+                         "skeleton with Kozeny-Carman's permeability of grains of size d50 "
+                         "(biomassfe.solver.pore_air); false: a dry bulk in vacuum, as the "
+                         "thesis's models")
     overrides: tuple = dataclasses.field(default=(), metadata={"internal": True})
 
     #: keys of the table itself; every other key of [material] overrides a model parameter
-    OWN = ("model", "params", "moisture_content", "d50")
+    OWN = ("model", "params", "moisture_content", "d50", "pore_air")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

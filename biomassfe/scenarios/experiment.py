@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+from biomassfe.solver.pore_air import PoreAir
+
 from .material import charging_void_ratio, resolve_material
 
 
@@ -71,6 +73,9 @@ class Experiment:
         self.g = sc.geometry
         self.run_opts = sc.run
         self.material = resolve_material(sc)
+        #: the pore air's settings for the solver (None: a dry bulk in vacuum)
+        self.pore_air = (PoreAir(particle_size=sc.material.d50) if sc.material.pore_air
+                         else None)
         self.e0, self.e0_from = charging_void_ratio(self.g, self.material, self.kind,
                                                     sc.source or None)
         self.rho0 = self.material.particle_density / (1.0 + self.e0)

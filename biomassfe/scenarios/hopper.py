@@ -236,7 +236,7 @@ class HopperDischarge(Experiment):
                              failure_path=None if failure_path is None else str(failure_path),
                              record_every=10 ** 9)
         return {"walls": walls, "fixes": fixes, "sinks": [SinkLine((0.0, self.y_sink))],
-                "options": opts, "side_walls": side}
+                "options": opts, "side_walls": side, "pore_air": self.pore_air}
 
     def make_solver(self, failure_path=None, comm=None):
         from biomassfe.solver import Solver

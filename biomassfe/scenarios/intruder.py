@@ -142,7 +142,8 @@ class IntruderShear(Experiment):
         # piston (a node through its face, a numerical leak) and falls with nothing to stop
         # it; it is removed there and booked (``leaked_kg``), not left to fall for ever
         sinks = [SinkLine((0.0, -2.0 * g.cell_size), name="below_base")]
-        return {"walls": walls, "fixes": fixes, "loads": loads, "sinks": sinks, "options": opts}
+        return {"walls": walls, "fixes": fixes, "loads": loads, "sinks": sinks, "options": opts,
+                "pore_air": self.pore_air}
 
     def make_solver(self, failure_path=None, comm=None):
         from biomassfe.solver import Solver

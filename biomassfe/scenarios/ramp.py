@@ -184,7 +184,8 @@ class RampFlow(Experiment):
                              record_every=10 ** 9)
         # material past the ramp's end falls off it: removed there and booked
         sink = SinkLine((float(end[0]), float(end[1])), normal=tuple(-self.tangent), name="end")
-        return {"walls": self.walls(self.t_open), "sinks": [sink], "options": opts}
+        return {"walls": self.walls(self.t_open), "sinks": [sink], "options": opts,
+                "pore_air": self.pore_air}
 
     def make_solver(self, failure_path=None, comm=None):
         from biomassfe.solver import Solver

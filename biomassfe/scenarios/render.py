@@ -93,6 +93,8 @@ FIELDS: dict[str, FieldStyle] = {
                                     cmap="magma", center="cell"),
     "stress_ratio": FieldStyle(label="M / M_c\n(-)", scale=1.0, cmap="coolwarm", center="cell",
                                floor=0.0, min_top=1.25),
+    "air_pressure": FieldStyle(label="pore air, gauge\n(Pa)", scale=1.0, cmap="RdBu_r",
+                               center="cell"),
 }
 """The fields :func:`render_fields` knows, by the names FieldWriter writes."""
 
@@ -692,7 +694,7 @@ def render_fields(folder: str | Path, out_dir: str | Path, *,
             the output time.
         fields: names from :data:`FIELDS`: ``velocity`` (speed, m/s, with arrows),
             ``density`` (kg/m^3), ``void_ratio``, ``pressure`` (kPa), ``deviatoric_stress``
-            (kPa), ``stress_ratio`` (M/M_c).
+            (kPa), ``stress_ratio`` (M/M_c), ``air_pressure`` (Pa, with pore air).
         times: s; each picks the nearest written time (duplicates once). None: about four
             evenly spaced output times, the first and the last among them.
         mirror_x: reflect a half model about its symmetry line x = 0.

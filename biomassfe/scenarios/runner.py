@@ -370,6 +370,9 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
                "model": exp.material.name, "params": exp.material.set_name,
                "parameters": exp.material.parameters(),
                "parameter_source": exp.material.source,
+               "pore_air": (None if exp.pore_air is None else
+                            {"particle_size_m": exp.pore_air.particle_size,
+                             "viscosity_Pa_s": exp.pore_air.viscosity}),
                "cells": cells0, "cells_end": int(solver.dmesh.allreduce(solver.n_cells)),
                "steps": solver.step, "remeshes": solver.remeshes, "ranks": comm.size,
                "wall_s": wall, "cost_per_cell_step_s": totals.cost_per_cell_step(),
@@ -449,8 +452,9 @@ def _render(exp, out: Path, sc: Scenario, solver, say) -> None:
     if times is not None and exp.main_t0 is not None:
         times = [exp.main_t0 + t for t in times]
     mirror = exp.mirror
+    fields = ("velocity", "density") + (("air_pressure",) if exp.pore_air else ())
     render.render_fields(out / "fields", out / "pictures", times=times, mirror_x=mirror,
-                         walls=walls, title=sc.name)
+                         walls=walls, title=sc.name, fields=fields)
     if sc.output.animation:
         render.render_animation(out / "fields", out / "pictures" / "discharge.gif",
                                 mirror_x=mirror, walls=walls)

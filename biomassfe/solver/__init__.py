@@ -16,12 +16,14 @@ public methods), :mod:`~biomassfe.solver.anti_locking` (the volumetric treatment
 from .damping import KineticEnergyStop
 from .explicit import Snapshot, Solver, SolverOptions, Stage
 from .outlets import Pressure, SinkLine
+from .pore_air import PoreAir
 from .stability import SolverError
 from .walls import Fix, RigidWall
 
 __all__ = [
     "Fix",
     "KineticEnergyStop",
+    "PoreAir",
     "Pressure",
     "RigidWall",
     "SinkLine",

@@ -53,6 +53,7 @@ from meshes import TriMesh
 from .anti_locking import ANTI_LOCKING
 from .damping import KineticEnergyStop, bulk_viscosity
 from .outlets import Pressure, SinkLine
+from .pore_air import DarcyPressure, PoreAir
 from .stability import SolverError, effective_viscosity, first_nonfinite, stable_time_step
 from .walls import (
     Fix,
@@ -67,7 +68,7 @@ from .walls import (
 #: the parts of a step timed in ``Solver.timings`` (the rest of the stage time -- outlets,
 #: snapshots, records, hooks such as remeshing -- is ``Solver.wall_clock`` minus their sum)
 TIMED_PARTS = ("velocity update and contact", "kinematics", "constitutive update",
-               "internal forces", "time step")
+               "internal forces", "time step", "pore air")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -251,7 +252,8 @@ class Solver:
                  fixes: Iterable[Fix] = (), loads: Iterable[Pressure] = (),
                  sinks: Iterable[SinkLine] = (), options: SolverOptions | None = None,
                  comm=None, cell_mass: np.ndarray | None = None,
-                 patches: np.ndarray | None = None, side_walls: SideWalls | None = None):
+                 patches: np.ndarray | None = None, side_walls: SideWalls | None = None,
+                 pore_air: PoreAir | None = None):
         from biomassfe.fem.distributed import DistributedMesh
 
         if comm is None:
@@ -267,6 +269,7 @@ class Solver:
         self.loads = list(loads)
         self.sinks = list(sinks)
         self.side_walls = side_walls
+        self.pore_air = pore_air
         self.axisymmetric = self.dmesh.axisymmetric
         self.depth = float(self.options.depth)
         self.gravity = np.asarray(gravity, dtype=float)
@@ -341,6 +344,10 @@ class Solver:
         self.h_median = float(np.median(edges))
         self._volumetric = ANTI_LOCKING[self.options.volumetric](dm.trimesh, patches)
         self._localize_volumetric()
+        #: nodal gauge pressure of the pore air, Pa (zero without :class:`PoreAir`)
+        self.p_air = np.zeros(n)
+        self._darcy = DarcyPressure(self.pore_air, dm) if self.pore_air is not None else None
+        self._p_air_step = None
         self._update_mass()
         self._internal_force()
         self.dt = self._stable_dt()
@@ -569,6 +576,13 @@ class Solver:
             rho = self.cell_mass / np.where(self.volume > 0.0, self.volume, np.inf)
             self.q = bulk_viscosity(rho, self.altitude, self._wave, self._theta, b1, b2)
             mean = mean - self.q
+        if self._darcy is not None:
+            # the total stress sigma' - p I: the pore air's gauge pressure, a cell mean of
+            # the nodal field (the transpose of the source's map, pore_air module)
+            self._update_pore_air()
+            p_cell = np.zeros(len(self.cells))
+            _kin.nodes_to_cell_mean(self.cells, self.p_air, p_cell)
+            mean = mean - p_cell
         mean = self._volumetric.mean(self.volume, mean, self._mean)
         f = self.f
         f[:] = 0.0
@@ -592,6 +606,26 @@ class Solver:
                                  budget)
             self.dmesh.sum_shared(budget)
             self._side_budget = budget
+
+    def _update_pore_air(self) -> None:
+        """The pore air's pressure at this step (collective); the conductance is renewed every
+        ``PoreAir.every`` steps."""
+        t0 = time.perf_counter()
+        refresh = (self._p_air_step is None
+                   or self.step - self._p_air_step >= self.pore_air.every)
+        live = [w for w in self.walls if w.active(self.t)]
+        # the cells' volumes per unit depth (per radian about the axis): the pore_air weights
+        per = 2.0 * np.pi if self.axisymmetric else self.depth
+        p = self._darcy.solve(self.x, self.cells, self.state.void_ratio, self._theta, live,
+                              self.h_median / 3.0, refresh=refresh, volume=self.volume / per)
+        if not np.all(np.isfinite(p)):
+            raise self._error("the pore air's pressure could not be solved for: a region of "
+                              "the material is sealed from the atmosphere",
+                              cause="pore air")
+        self.p_air = p
+        if refresh:
+            self._p_air_step = self.step
+        self.timings["pore air"] += time.perf_counter() - t0
 
     def _stable_dt(self) -> float:
         opts = self.options
@@ -763,9 +797,10 @@ class Solver:
         self._advance(damping)
         self._model_failed()
         t0 = time.perf_counter()
+        air0 = self.timings["pore air"]
         self._internal_force()
         t1 = time.perf_counter()
-        self.timings["internal forces"] += t1 - t0
+        self.timings["internal forces"] += t1 - t0 - (self.timings["pore air"] - air0)
         opts = self.options
         if opts.dt is not None or self.step % max(1, opts.dt_every) == 0 or self._bad_cell >= 0:
             dt = self._stable_dt()

@@ -6,9 +6,10 @@
   the cell fields: bulk density (kg/m^3, of the cell's anti-locking patch), void ratio,
   pressure ``p = -tr(sigma)/3`` (Pa, compression positive, the equilibrated patch pressure),
   von Mises deviatoric stress ``q`` (Pa), the stress ratio over its critical value ``M/M_c``
-  (``M = q/p``; ``M_c`` from the plugin's critical friction, :func:`critical_stress_ratio`)
-  and an ``active`` flag (0 for cells removed by an outlet). ``index.json`` lists file names
-  and times.
+  (``M = q/p``; ``M_c`` from the plugin's critical friction, :func:`critical_stress_ratio`),
+  with pore air (:mod:`biomassfe.solver.pore_air`) the air's gauge pressure
+  ``air_pressure`` (Pa), and an ``active`` flag (0 for cells removed by an outlet).
+  ``index.json`` lists file names and times.
 * :class:`ProbeWriter` samples named probes (callables of the solver) every ``every_steps``
   into a CSV file, rank 0 writing.
 * :func:`write_history` writes ``solver.history`` (time, step, dt, kinetic energy, discharged
@@ -60,6 +61,10 @@ def cell_fields(solver) -> dict[str, np.ndarray]:
     out = {"density": solver.patch_mean(solver.density()),
            "void_ratio": np.asarray(solver.state.void_ratio),
            "pressure": p, "deviatoric_stress": q}
+    if getattr(solver, "pore_air", None) is not None:
+        # the pore air's gauge pressure (Pa, the cell mean of the nodal field; negative:
+        # suction, air drawn in), beside the skeleton's effective pressure above
+        out["air_pressure"] = solver.p_air[solver.cells].mean(axis=1)
     mc = critical_stress_ratio(solver.model)
     if mc is not None:
         with np.errstate(divide="ignore", invalid="ignore"):

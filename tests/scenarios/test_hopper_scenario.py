@@ -74,6 +74,38 @@ def test_outlet_profile_carries_the_discharge_rate(widths):
         assert s["q_V_m3_s"] == pytest.approx(s["q_m_kg_s"] / s["outlet_density_kg_m3"])
 
 
+def test_air_drawn_into_the_loosening_outlet_slows_the_discharge(widths, tmp_path):
+    """With the pores' air (biomassfe.solver.pore_air) the charge, loosening as it reaches the
+    outlet, must draw air in through the outlet: a suction above it (negative gauge pressure,
+    Darcy: the air flows towards lower pressure) whose gradient holds the flow back. A fine
+    powder (d50 = 0.3 mm, a permeability 11 times lower than the pine's 1 mm) makes the effect
+    large beside the scatter of a short window: measured on these reduced runs, 0.17 of the
+    dry rate (with d50 = 1 mm 0.96; the shipped pilot, 15 mm cells, 1 mm: 0.92,
+    docs/hopper.md)."""
+    dry = widths[0.10]
+    folder = tmp_path / "air"
+    s = run(config.load(DEMOS / "pilot_hopper.toml",
+                        COARSE + ["hopper.outlet_width=0.10", "run.discharge_time=0.8",
+                                  "material.pore_air=true", "material.d50=0.0003",
+                                  "run.fields_every=0.4"]),
+            folder, progress=False, quiet=True)
+    assert not s["arching"]
+    assert s["q_m_kg_s"] < 0.5 * dry["q_m_kg_s"], (s["q_m_kg_s"], dry["q_m_kg_s"])
+    assert abs(s["mass_balance_error"]) < 5e-3
+    import h5py
+
+    last = sorted((folder / "fields").glob("fields_*.h5"))[-1]
+    with h5py.File(last, "r") as f:
+        air = next(iter(f["Function/air_pressure"].values()))[:, 0]
+        active = next(iter(f["Function/active"].values()))[:, 0] > 0
+        x = f["Mesh/mesh/geometry"][:]
+        c = x[f["Mesh/mesh/topology"][:]].mean(axis=1)
+    # the suction sits over the outlet: the lowest pressure within two outlet widths of it
+    low = np.argmin(np.where(active, air, np.inf))
+    assert air[low] < 0.0
+    assert np.hypot(*(c[low] - (0.0, 0.05 / np.tan(np.radians(30.0))))) < 0.2
+
+
 def test_narrow_outlet_arches_and_wide_one_flows(tmp_path):
     # the shipped chapter 3 scenario (mu = 24.4 deg, plates slid open), reduced
     narrow = _run(tmp_path, "narrow", ["hopper.fill_mass=none", "hopper.outlet_width=0.012",
