@@ -249,6 +249,49 @@ def critical_width(out, figs):
     return res
 
 
+def pore_air(out, figs):
+    """The studies with the air in the pores (biomassfe.solver.pore_air) beside the dry
+    ones: q_m against W, its mesh convergence and W_cr at mu = 24.4 deg."""
+    wet = {c["_scenario"]["hopper"]["outlet_width"]: c
+           for c in _ok(_cases(out / "outlet_width_air"))}
+    if not wet:
+        return None
+    dry = {c["_scenario"]["hopper"]["outlet_width"]: c for c in _ok(_cases(out / "outlet_width"))}
+    W = np.array(sorted(wet))
+    q = np.array([wet[w]["q_m_kg_s"] for w in W])
+    ref = _eq45(W, 30.0)
+    res = {"W_m": W.tolist(), "q_m_kg_s": q.tolist(), "ratio_to_eq_4_5": (q / ref).tolist(),
+           "ratio_to_dry": [wet[w]["q_m_kg_s"] / dry[w]["q_m_kg_s"] if w in dry else None
+                            for w in W],
+           "wall_s": [wet[w]["wall_s"] for w in W],
+           "wall_s_dry": [dry[w]["wall_s"] if w in dry else None for w in W]}
+    fig, ax = _fig()
+    ww = np.linspace(0.02, 0.11, 100)
+    ax.plot(1e3 * ww, _eq45(ww, 30.0), "r-", label="Eq. 4.5 (thesis)")
+    ax.fill_between(1e3 * ww, 0.8 * _eq45(ww, 30.0), 1.2 * _eq45(ww, 30.0), color="r",
+                    alpha=0.12, label="Eq. 4.5 +-20 %")
+    if dry:
+        Wd = np.array(sorted(dry))
+        ax.plot(1e3 * Wd, [dry[w]["q_m_kg_s"] for w in Wd], "bo", label="dry (the thesis's model)")
+    ax.plot(1e3 * W, q, "gs", label="with the pores' air (Darcy, Kozeny-Carman, d50 = 1 mm)")
+    ax.set_xlabel("outlet width W [mm]")
+    ax.set_ylabel("q_m [kg/s] (whole rig, L = 0.4 m)")
+    ax.set_title("q_m against W with and without the pore air, mu = 30 deg")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    res["_figures"] = [_save(fig, figs / "pore_air.png")]
+    mesh_cases = _ok(_cases(out / "mesh_air"))
+    if mesh_cases:
+        res["mesh"] = {f"{c['_scenario']['hopper']['cell_size']:g}": c["q_m_kg_s"]
+                       for c in mesh_cases}
+    s = _wcr(out, "wcr_24.4_air")
+    if s is not None:
+        res["w_cr_24.4_m"] = s["w_cr_m"]
+        res["w_cr_24.4_tol_m"] = s["w_cr_tolerance_m"]
+        res["w_cr_24.4_runs"] = len(s["runs"])
+    return res
+
+
 def _simple_shear_friction(normal_stress_Pa: float = 1e3) -> float:
     """The model's critical-state friction on the shear plane in plane-strain simple shear,
     atan(tau / sigma_n) at a shear strain of 1 [deg]: the angle a steadily flowing surface
@@ -526,7 +569,7 @@ SECTIONS = [
     ("critical_width", critical_width), ("silo", silo), ("packing", packing),
     ("fill_mass", fill_mass), ("particle_density", particle_density),
     ("mfi_chart", mfi_chart), ("wcr_chart", wcr_chart), ("throughput", throughput),
-    ("moisture", moisture),
+    ("moisture", moisture), ("pore_air", pore_air),
 ]
 
 

@@ -42,6 +42,10 @@ STUDIES = {
     "wcr_36": ("wcr", "arching_hopper.toml", ["hopper.half_angle_deg=36.0"]),
     "wcr_24.4_h20": ("wcr", "arching_hopper.toml", ["hopper.cell_size=0.02"]),
     "wcr_24.4_h10": ("wcr", "arching_hopper.toml", ["hopper.cell_size=0.01"]),
+    # the air in the pores (biomassfe.solver.pore_air), left out of the thesis's models
+    "outlet_width_air": ("sweep", "sweep_outlet_width_air.toml"),
+    "mesh_air": ("sweep", "sweep_mesh_air.toml"),
+    "wcr_24.4_air": ("wcr", "arching_hopper.toml", ["material.pore_air=true"]),
 }
 #: the W_cr design chart (thesis Fig. 4.5b): a search per (mu, phi_w); at phi_w = 8.5 deg
 #: the report takes wcr_24.4 and wcr_36 instead of repeating them
