@@ -6,6 +6,9 @@ Reads the sweep folders that ``biomassfe sweep`` wrote for the two models and th
     mpirun -n 2 biomassfe sweep sweep_inclined_plane.toml --out ../../runs/ramp_sweep_full
     mpirun -n 2 biomassfe sweep sweep_inclined_plane_dp.toml --out ../../runs/ramp_dp_full
     mpirun -n 2 biomassfe sweep sweep_inclined_plane_dp_i0.toml --out ../../runs/ramp_dp_i0
+    E=sweep_inclined_plane_34_ensemble
+    mpirun -n 2 biomassfe sweep $E.toml --out ../../runs/ramp_34_ensemble
+    mpirun -n 2 biomassfe sweep ${E}_dp.toml --out ../../runs/ramp_34_ensemble_dp
     cd ../.. && .venv/bin/python demos/ramp_report.py
 
 and draws, beside what the thesis states (its plotted points are not published as data):
@@ -17,7 +20,10 @@ and draws, beside what the thesis states (its plotted points are not published a
   the thesis's DP-mu(I) slope 0.214 (Fig. 5.7a), over the runs whose deposit at the middle
   is at least half a cell thick (a thinner one is not resolved);
 * ``ramp_dp_i0.png``: DP-mu(I) with I_0 from the low to the high end of Table 5.2's range
-  (Fig. 5.8): h_stop and the top velocity against the angle.
+  (Fig. 5.8): h_stop and the top velocity against the angle;
+* ``ramp_34_ensemble.png``: the 34 deg case at each gate opening run with the charge 0.1 %
+  apart (``sweep_inclined_plane_34_ensemble*.toml``): every draw's h_stop and h_std at the
+  middle, their mean and spread, both models.
 
 A case that failed or did not stop is left out of a figure and listed; nothing is filled in.
 The numbers go to stdout as JSON.
@@ -57,10 +63,12 @@ def cases(folder: Path) -> list[dict]:
             s = folder / "cases" / row["case"] / "summary.json"
             summary = json.loads(s.read_text()) if s.is_file() else {}
             resolved = folder / "cases" / row["case"] / "scenario.toml"
-            cell = (tomllib.loads(resolved.read_text())["ramp"]["cell_size"]
-                    if resolved.is_file() else None)
+            ramp = tomllib.loads(resolved.read_text())["ramp"] if resolved.is_file() else {}
+            cell = ramp.get("cell_size")
+            # the angle is a grid key of the grids, a fixed one of the ensembles
+            theta = row.get("ramp.angle_deg") or ramp.get("angle_deg")
             out.append({"row": row, "summary": summary,
-                        "theta": float(row["ramp.angle_deg"]),
+                        "theta": float(theta),
                         "h0": _float(row.get("ramp.gate_opening_m")),
                         "I_0": _float(row.get("material.I_0")),
                         "cell_size": cell,
@@ -237,11 +245,72 @@ def fig_i0(cs, path: Path) -> None:
     fig.savefig(path)
 
 
+def ensemble(cs) -> dict:
+    """Per gate opening of an ensemble (the same case with the charge 0.1 % apart): the
+    stopping and steady thicknesses at the middle of every draw, their mean and standard
+    deviation over the draws that stopped; an empty rig has h_stop = 0."""
+    out = {}
+    for h0 in sorted({c["h0"] for c in cs if c["h0"] is not None}):
+        sub = [c for c in cs if c["h0"] == h0]
+        stopped = [c for c in sub if c["stopped"]]
+        hs = [0.0 if _empty(c) else _value(c, "h_stop_m") for c in stopped]
+        hd = [_value(c, "h_std_m") for c in sub if c["ok"]]
+        hs = [x for x in hs if x is not None]
+        hd = [x for x in hd if x is not None]
+        out[f"{h0:g}"] = {
+            "draws": len(sub), "stopped": len(stopped),
+            "failed": sum(1 for c in sub if not c["ok"]),
+            "h_stop_mm": [round(1e3 * x, 1) for x in hs],
+            "h_stop_mean_mm": round(1e3 * float(np.mean(hs)), 1) if hs else None,
+            "h_stop_std_mm": round(1e3 * float(np.std(hs, ddof=1)), 1) if len(hs) > 1 else None,
+            "h_std_mm": [round(1e3 * x, 1) for x in hd],
+            "h_std_mean_mm": round(1e3 * float(np.mean(hd)), 1) if hd else None,
+            "h_std_std_mm": round(1e3 * float(np.std(hd, ddof=1)), 1) if len(hd) > 1 else None,
+            "v_runout_m_s": [_value(c, "v_runout_m_s") for c in sub if c["ok"]]}
+    return out
+
+
+def fig_ensemble(ens: dict, path: Path) -> None:
+    """h_stop and h_std at the middle against h0: every draw, and the mean with one standard
+    deviation, per model."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11.0, 4.2), dpi=110)
+    ax, bx = fig.add_subplot(121), fig.add_subplot(122)
+    for (name, per_gate), (marker, dx) in zip(ens.items(), (("^", -0.002), ("o", 0.002)),
+                                              strict=False):
+        for axis, key in ((ax, "h_stop"), (bx, "h_std")):
+            h0 = np.array([float(g) for g in per_gate])
+            for g, d in zip(h0, per_gate.values(), strict=True):
+                axis.plot(np.full(len(d[f"{key}_mm"]), g + dx), d[f"{key}_mm"], marker,
+                          mfc="none", color="0.5", ms=5)
+            m = np.array([np.nan if d[f"{key}_mean_mm"] is None else d[f"{key}_mean_mm"]
+                          for d in per_gate.values()])
+            sd = np.array([0.0 if d[f"{key}_std_mm"] is None else d[f"{key}_std_mm"]
+                           for d in per_gate.values()])
+            axis.errorbar(h0 + dx, m, yerr=sd, marker=marker, capsize=3,
+                          label=f"{name}: mean +- 1 sd of the draws")
+    ax.set_title("34 deg: stopping thickness at x = 0.61 m against the gate opening\n"
+                 "(thesis Fig. 5.5a: G-B nearly independent of h0, DP-mu(I) varying)",
+                 fontsize=9)
+    ax.set_ylabel("h_stop [mm]")
+    bx.set_title("34 deg: steady-flow thickness at x = 0.61 m", fontsize=9)
+    bx.set_ylabel("h_std [mm]")
+    for axis in (ax, bx):
+        axis.set_xlabel("gate opening h0 [m]")
+        axis.legend(fontsize=7)
+        axis.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--gb", type=Path, default=Path("runs/ramp_sweep_full"))
     ap.add_argument("--dp", type=Path, default=Path("runs/ramp_dp_full"))
     ap.add_argument("--i0", type=Path, default=Path("runs/ramp_dp_i0"))
+    ap.add_argument("--ensemble-gb", type=Path, default=Path("runs/ramp_34_ensemble"))
+    ap.add_argument("--ensemble-dp", type=Path, default=Path("runs/ramp_34_ensemble_dp"))
     ap.add_argument("--out", type=Path, default=Path("docs/img"))
     args = ap.parse_args(argv)
     models = {name: cases(folder) for name, folder in
@@ -270,6 +339,13 @@ def main(argv=None) -> int:
              else round(1e3 * _value(c, "h_stop_m"), 1),
              "v_top_m_s": _value(c, "v_top_m_s"), "v_runout_m_s": _value(c, "v_runout_m_s")}
             for c in i0]
+    ens_cases = {name: cases(folder) for name, folder in
+                 (("G-B hypoplastic", args.ensemble_gb), ("DP-mu(I)", args.ensemble_dp))}
+    ens_cases = {k: v for k, v in ens_cases.items() if v}
+    if ens_cases:
+        numbers["ensemble_34deg"] = {k: ensemble(v) for k, v in ens_cases.items()}
+        numbers["left_out"].update({f"ensemble {k}": left_out(v) for k, v in ens_cases.items()})
+        fig_ensemble(numbers["ensemble_34deg"], args.out / "ramp_34_ensemble.png")
     print(json.dumps(numbers, indent=1))
     return 0
 

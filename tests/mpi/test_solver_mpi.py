@@ -140,3 +140,29 @@ def test_remeshing_on_two_ranks_keeps_the_mass():
         s.run(Stage(name="slump", duration=0.01))
     assert abs(s.total_mass() / m0 - 1.0) < 3e-3
     assert s.remeshes == 3 and np.all(np.isfinite(s.state.stress))
+
+
+def test_pore_air_on_two_ranks_matches_serial():
+    """The pore air's pressure is solved whole on every rank from the gathered cells: a
+    slumping block with a fine powder's permeability (0.1 mm) matches the serial run."""
+    from biomassfe.solver import PoreAir
+
+    mesh = _polygon([(0, 0), (0.1, 0), (0.1, 0.1), (0, 0.1)],
+                    ["base", "right", "free_surface", "left"], 0.01)
+    model = constitutive.get("hypoplastic", "pine-as-ground")
+    pressures = {}
+
+    def build(comm):
+        s = Solver(mesh, model, void_ratio=1.0, stress=-100.0 * np.eye(3), comm=comm,
+                   gravity=(0.0, -9.81), pore_air=PoreAir(particle_size=1e-4),
+                   walls=[RigidWall(segment=Wall((-1, 0), (1, 0)), name="floor",
+                                    friction_deg=15.0)])
+        s.run(Stage(name="slump", duration=0.02))
+        pressures[comm.size] = s.dmesh.gather_nodes(s.p_air)
+        return s
+
+    _compare(build)
+    if MPI.COMM_WORLD.rank == 0:
+        par, ser = pressures[MPI.COMM_WORLD.size], pressures[1]
+        assert np.abs(ser).max() > 1.0  # Pa: the air does act
+        np.testing.assert_allclose(par, ser, rtol=0, atol=1e-9 * np.abs(ser).max())
