@@ -64,6 +64,10 @@ class IntruderSamples(Recorder):
 
 
 
+#: the test's intruder speed, m/s (10 mm/min, sec. 2.4.1)
+TEST_SPEED = 0.01 / 60.0
+
+
 class IntruderShear(Experiment):
     """One axial intruder shear test, built from a validated :class:`Scenario`."""
 
@@ -74,6 +78,13 @@ class IntruderShear(Experiment):
         super().__init__(sc)
         src = sc.source or None
         g = self.g
+        if self.pore_air is not None and g.intruder_speed > TEST_SPEED * (1.0 + 1e-9):
+            # the air's drag grows with the rate: the quasi-static test's speed-up, harmless
+            # for the rate-independent skeleton, would multiply it
+            raise ScenarioError("intruder.intruder_speed", g.intruder_speed,
+                                f"at most the test's {TEST_SPEED:.3g} m/s (10 mm/min) with "
+                                "material.pore_air = true: the air's drag scales with the "
+                                "speed", src)
         try:
             self.mesh = meshes.shear_cell(g.container_radius, g.intruder_radius,
                                           g.lid_inner_radius, g.fill_height_m, h=g.cell_size,

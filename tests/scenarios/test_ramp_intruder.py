@@ -137,3 +137,13 @@ def test_flows_of_a_loose_charge_keep_to_the_densest_state_and_remesh_cell_by_ce
     # one set of numerics for every rig: the hopper's loose charge too
     assert hopper.e0 > hopper.material.model.params.e_d0
     assert hopper.material.model.densest_limit and hopper.remesh_local_mass
+
+
+def test_pore_air_refuses_a_sped_up_intruder():
+    """The sped-up intrusion is valid for the rate-independent skeleton only: the air's drag
+    scales with the speed, so with pore air the speed must be the test's 10 mm/min."""
+    with pytest.raises(ScenarioError, match="intruder.intruder_speed"):
+        experiment(config.load(DEMOS / "intruder.toml", ["material.pore_air=true"]))
+    slow = experiment(config.load(DEMOS / "intruder.toml", [
+        "material.pore_air=true", f"intruder.intruder_speed={0.01 / 60.0!r}"]))
+    assert slow.pore_air is not None
