@@ -435,11 +435,14 @@ class HopperDischarge(Experiment):
         return None
 
     def outlet_covered(self, solver) -> bool:
-        """Material lies over the outlet: a cell centroid within the outlet's width anywhere
-        above its plane (an arch may stand well above the outlet; a silo's residual heap
-        leaves that column clear). Collective."""
+        """Material lies over the outlet: a cell centroid over the middle half of the outlet
+        anywhere above its plane. An arch spans the outlet, so it covers its middle, and may
+        stand well above it; a silo's residual heap leaves that column clear, though its toe
+        may reach over the outlet's edge (at 10 mm cells the flat silo's heaps came to rest
+        with their toes 8 mm inside it, trickling on at a few tens of g/s: not an arch).
+        Collective."""
         c = solver.centroid
-        over = (np.abs(c[:, 0]) < 0.5 * self.W) & (c[:, 1] >= self.y_outlet)
+        over = (np.abs(c[:, 0]) < 0.25 * self.W) & (c[:, 1] >= self.y_outlet)
         return bool(solver.dmesh.allreduce(int(over.sum())) > 0)
 
     # ------------------------------------------------------------------ results

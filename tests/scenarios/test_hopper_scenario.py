@@ -397,3 +397,30 @@ def test_a_decaying_trickle_over_the_outlet_is_judged_only_once_it_has_stopped(m
     # still flowing at the reference after decide_after
     record(lambda t: ref * np.ones_like(t))
     assert exp.should_stop(None) == "flowing"
+
+
+def test_an_arch_spans_the_outlet_and_a_heap_toe_over_its_edge_does_not():
+    """The arching verdict's 'material over the outlet' (sec. 3.3.2): an arch covers the
+    outlet's middle; a silo's residual heap may reach over the outlet's edge with its toe and
+    still leave the middle clear, trickling on (sec. 3.3.1)."""
+    from types import SimpleNamespace
+
+    from biomassfe.scenarios.hopper import HopperDischarge
+
+    exp = HopperDischarge(config.load(DEMOS / "flat_silo.toml", ["output.render=false"]))
+    W, y0 = exp.W, exp.y_outlet
+
+    class _Comm:
+        @staticmethod
+        def allreduce(v):
+            return v
+
+    def covered(points):
+        solver = SimpleNamespace(centroid=np.asarray(points, dtype=float), dmesh=_Comm())
+        return exp.outlet_covered(solver)
+
+    assert covered([(0.0, y0 + 0.02), (0.3 * W, y0 + 0.03)])  # a dome over the outlet
+    assert covered([(0.1 * W, y0 + 0.15)])  # an arch standing high above it
+    # a heap whose toe rests over the outer quarter of the half outlet, the middle clear
+    assert not covered([(0.4 * W, y0 + 0.005), (0.6 * W, y0 + 0.02), (2.0 * W, y0 + 0.1)])
+    assert not covered([(0.0, y0 - 0.01)])  # falling below the outlet plane
