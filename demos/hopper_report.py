@@ -331,8 +331,9 @@ def silo(out, figs):
     ax, bx = fig.add_subplot(121), fig.add_subplot(122)
     for h, (case, c) in sorted(meshes.items()):
         t, m = _history(case)
-        ax.plot(t, m, label=f"{1e3 * h:.0f} mm cells: q_m = {c['q_m_kg_s']:.2f} kg/s, heap "
-                            f"{c['heap_angle_deg']:.1f} deg")
+        heap = (f"heap {c['heap_angle_deg']:.1f} deg" if c.get("heap_angle_deg") is not None
+                else f"ended '{c['stop_reason']}', no heap measured")
+        ax.plot(t, m, label=f"{1e3 * h:.0f} mm cells: q_m = {c['q_m_kg_s']:.2f} kg/s, {heap}")
     ax.set_xlabel("time since opening [s]")
     ax.set_ylabel("discharged mass m_t [kg]")
     ax.set_title("flat silo, W = 70 mm, 28 kg (thesis Fig. 3.3c)")
@@ -347,9 +348,10 @@ def silo(out, figs):
     y1 = float(x[x[:, 0] > x1 - 0.01, 1].max())
     y0 = float(x[:, 1].min())
     xx = np.array([0.5 * 0.07, x1])
-    for ang, style, what in ((s["heap_angle_deg"], "k-", "measured"),
-                             (shear, "r--", "the model's simple-shear friction"),
-                             (47.3, "r:", "phi_c (triaxial), the thesis's heap")):
+    measured = ([(s["heap_angle_deg"], "k-", "measured")]
+                if s.get("heap_angle_deg") is not None else [])
+    for ang, style, what in measured + [(shear, "r--", "the model's simple-shear friction"),
+                                        (47.3, "r:", "phi_c (triaxial), the thesis's heap")]:
         bx.plot(xx, y1 - (x1 - xx) * np.tan(np.radians(ang)), style, lw=1.2,
                 label=f"{ang:.1f} deg: {what}")
     bx.set_xlim(0.0, float(x[:, 0].max()) * 1.02)
@@ -364,7 +366,8 @@ def silo(out, figs):
             "discharged_kg": s["discharged_kg"], "charge_kg": s["charge_kg"],
             "simple_shear_friction_deg": shear,
             "mesh": {f"{1e3 * h:.0f} mm": {"q_m_kg_s": c["q_m_kg_s"],
-                                            "heap_angle_deg": c["heap_angle_deg"],
+                                            "heap_angle_deg": c.get("heap_angle_deg"),
+                                            "stop_reason": c["stop_reason"],
                                             "cells": c["cells"], "wall_s": c["wall_s"]}
                      for h, (_, c) in sorted(meshes.items())},
             "_figures": [_save(fig, figs / "silo.png")]}
