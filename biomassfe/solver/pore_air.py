@@ -31,7 +31,8 @@ internal force takes the cell mean of ``p`` into the mean stress, the transpose 
 so the discrete power balance holds. The system is small at the sizes this couples to (a
 hopper's 1e3 nodes): every rank assembles and solves it whole (its owned cells' entries are
 gathered), with a sparse LU factorisation renewed every ``PoreAir.every`` steps and solved
-with the dilatation of every step.
+with the dilatation of every step (renewed every step or every 10 steps, the pilot hopper's
+q_m over 3 s differs by 0.6 %; every 20 steps by 4.5 %, so 10 it is).
 """
 
 from __future__ import annotations
@@ -243,8 +244,10 @@ class DarcyPressure:
         keep = (rows >= 0) & (cols >= 0)
         K = csc_matrix((ke.ravel()[keep], (rows[keep], cols[keep])), shape=(nf, nf))
         try:
-            # the conductance is symmetric: a symmetric ordering fills least (measured on a
-            # hopper's 755 unknowns: 2.0 ms against COLAMD's 2.8 ms)
-            self._lu = splu(K, permc_spec="MMD_AT_PLUS_A")
+            # the conductance is symmetric positive definite: a symmetric ordering and no
+            # pivoting (measured on a hopper's 755 unknowns: 1.6 ms against 2.3 ms with
+            # pivoting and 2.8 ms with the default COLAMD)
+            self._lu = splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                            options={"SymmetricMode": True})
         except RuntimeError:  # singular: a region sealed from the atmosphere
             self._lu = False
