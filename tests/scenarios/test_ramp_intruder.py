@@ -134,9 +134,9 @@ def test_flows_of_a_loose_charge_keep_to_the_densest_state_and_remesh_cell_by_ce
     assert ramp.e0 > ramp.material.model.params.e_d0
     assert ramp.material.model.densest_limit and ramp.remesh_local_mass
     assert shear.remesh_local_mass and shear.material.model.densest_limit
-    # one set of numerics for every rig: the hopper's loose charge too
-    assert hopper.e0 > hopper.material.model.params.e_d0
-    assert hopper.material.model.densest_limit and hopper.remesh_local_mass
+    # the hopper keeps its numerics (HopperDischarge: the local remap ratcheted a dense
+    # charge to a void ratio of zero)
+    assert not hopper.material.model.densest_limit and not hopper.remesh_local_mass
 
 
 def test_pore_air_refuses_a_sped_up_intruder():
