@@ -651,6 +651,13 @@ class Solver:
                 t_def, e_def = _kin.distortion_time(self.v, self.cells, self.altitude)
                 if opts.distortion * t_def < dt_local:
                     dt_local, self._dt_cell = opts.distortion * t_def, int(e_def)
+            if self._darcy is not None and self.n_cells:
+                # the pore air's drag is explicit in the step: stable while the step is below
+                # the relaxation time rho_b k / mu_a of every cell (pore_air module)
+                t_air = self.pore_air.relaxation_time(self.state.void_ratio, self.density())
+                e_air = int(np.argmin(t_air))
+                if opts.safety * t_air[e_air] < dt_local:
+                    dt_local, self._dt_cell = opts.safety * float(t_air[e_air]), e_air
         value = status if status < 0 else dt_local
         if self.comm.size > 1:
             value = self.dmesh.allreduce(value, "min")

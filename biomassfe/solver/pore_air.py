@@ -80,6 +80,15 @@ class PoreAir:
         n = e / (1.0 + e)
         return self.particle_size ** 2 * n ** 3 / (KOZENY_CARMAN * (1.0 - n) ** 2)
 
+    def relaxation_time(self, void_ratio: np.ndarray, bulk_density: np.ndarray) -> np.ndarray:
+        """``rho_b k / mu_a``, s, per cell: the time in which the air's drag stops a volume
+        change of the cell's own size. The drag is applied explicitly, so a step longer than
+        this is unstable (measured: a 19 mm outlet, compacted cells with e near 0.05, whose k
+        is 2,000 times the pine's at e = 0.78 lower, crushed to e = 0 within a millisecond);
+        at the pine's charging state it is 0.02 s, 200 times the hopper's step."""
+        return (np.asarray(bulk_density, dtype=float) * self.permeability(void_ratio)
+                / self.viscosity)
+
 
 def _area_weight(x, cells, axisymmetric):
     """Cell areas and the volume weight of each (its centroid's r for an axisymmetric mesh,

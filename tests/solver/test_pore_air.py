@@ -118,3 +118,35 @@ def test_pore_air_only_takes_energy_out_of_a_settling_column():
     assert pmax > 0.0
     assert ke_air.max() < ke_dry.max()
     assert wet.total_mass() == pytest.approx(dry.total_mass(), rel=1e-12)
+
+
+def _fine_column(particle_size):
+    width, height = 0.2, 0.6
+    mesh = meshes.column(width, height, 0.05)
+    model = constitutive.get("linear_elastic", "linear-elastic-verification")
+    return Solver(mesh, model, void_ratio=1.0,
+                  fixes=[Fix(tags=("left", "right"), x=0.0, name="sides")],
+                  walls=[RigidWall(segment=mesh.walls["base"], name="base")],
+                  options=SolverOptions(), pore_air=PoreAir(particle_size=particle_size))
+
+
+def test_the_step_keeps_below_the_airs_relaxation_time(monkeypatch):
+    """The drag is explicit: a step longer than a cell's relaxation time rho_b k / mu_a is
+    unstable. A powder fine enough (15 um) that its relaxation time is a third of the
+    column's wave-speed step runs stably on the shorter step; with the limit taken away the
+    same column blows up (the limit is what keeps it)."""
+    from biomassfe.solver import SolverError
+
+    s = _fine_column(1.5e-5)
+    rho = float(s.density().mean())
+    t_air = float(s.pore_air.relaxation_time(np.array([1.0]), np.array([rho]))[0])
+    assert s.dt == pytest.approx(s.options.safety * t_air, rel=1e-6)
+    s.run(Stage(name="drop", duration=0.05, gravity=(0.0, -9.81)))
+    assert np.all(np.isfinite(s.v)) and np.abs(s.p_air).max() < 1e6
+
+    monkeypatch.setattr(PoreAir, "relaxation_time", lambda self, e, rho: np.full(len(e), 1.0))
+    unlimited = _fine_column(1.5e-5)
+    assert unlimited.dt > 2.0 * t_air  # the wave-speed step alone
+    with pytest.raises((SolverError, FloatingPointError, ValueError)):
+        unlimited.run(Stage(name="drop", duration=0.05, gravity=(0.0, -9.81)))
+        assert np.all(np.isfinite(unlimited.v)), "diverged without failing"
