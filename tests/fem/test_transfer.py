@@ -501,3 +501,17 @@ def test_local_cap_keeps_the_mass_and_never_reaches_a_void_ratio_of_zero():
     assert capped.sum() == pytest.approx(amount.sum(), rel=1e-12)
     some = remap.cap(np.array([3.0, 1.0, 1.0]), 2.0)  # one over: the rest take its excess
     assert some.sum() == pytest.approx(5.0, rel=1e-12) and some[0] == pytest.approx(2.0)
+
+
+def test_a_transfer_never_leaves_a_cell_without_voids(sheared_column):
+    """A void ratio of zero or below is no state of a granular material: a transfer that
+    would produce one is refused with the count of such cells (here forced: an old state
+    at e = -0.05 everywhere, carried over as it is)."""
+    old, new = sheared_column
+    e = np.full(old.n_cells, -0.05)
+    with pytest.raises(ValueError, match="no voids"):
+        transfer_cell_state(old, new, _state(old.n_cells, 0.0, e), DECLARED,
+                            conservative="none")
+    ok = transfer_cell_state(old, new, _state(old.n_cells, 0.0, np.full(old.n_cells, 0.8)),
+                             DECLARED, conservative="local")
+    assert np.all(ok.state.void_ratio > 0.0)

@@ -837,7 +837,8 @@ def transfer_cell_state(
     ------
     ValueError
         For a state that does not match ``declared`` or the mesh, an unknown option, a cell of
-        non-positive area, a non-positive new density, or a non-finite result.
+        non-positive area, a non-positive new density, a new void ratio of zero or below, or a
+        non-finite result.
     """
     if conservative not in ("global", "local", "none"):
         raise ValueError(f"conservative = {conservative!r}; allowed: 'global', 'local', 'none'")
@@ -891,6 +892,12 @@ def transfer_cell_state(
         phi_new *= fac
         if np.any(phi_new <= 0):
             raise ValueError(f"{void_ratio}: the transferred solid fraction is not positive")
+        if np.any(phi_new >= 1.0):
+            bad = np.flatnonzero(phi_new >= 1.0)
+            raise ValueError(f"{void_ratio}: the transfer would leave {len(bad)} new cells "
+                             f"(the first: {bad[0]}) with no voids (solid fraction "
+                             f"{phi_new[bad].max():.4g} >= 1; densest old cell "
+                             f"{phi_old.max():.4g})")
         new_fields[void_ratio] = (1.0 / phi_new - 1.0).astype(state.fields[void_ratio].dtype)
         e_mass = (before, raw, fac)
 
