@@ -445,14 +445,18 @@ class HopperDischarge(Experiment):
         return None
 
     def outlet_covered(self, solver) -> bool:
-        """Material lies over the outlet: a cell centroid over the middle half of the outlet
-        anywhere above its plane. An arch spans the outlet, so it covers its middle, and may
-        stand well above it; a silo's residual heap leaves that column clear, though its toe
-        may reach over the outlet's edge (at 10 mm cells the flat silo's heaps came to rest
-        with their toes 8 mm inside it, trickling on at a few tens of g/s: not an arch).
-        Collective."""
+        """Material lies over the outlet: a cell above the outlet's plane (its centroid) that
+        reaches over the middle half of the outlet. An arch spans the outlet, so it covers its
+        middle, and may stand well above it; a silo's residual heap leaves that column clear,
+        though its toe may reach over the outlet's edge (at 10 mm cells the flat silo's heaps
+        came to rest with their toes 8 mm inside it, trickling on at a few tens of g/s: not an
+        arch). A cell counts by its extent, not its centroid, since a coarse cell over a
+        narrow outlet may hold its centroid beyond the middle. Collective."""
         c = solver.centroid
-        over = (np.abs(c[:, 0]) < 0.25 * self.W) & (c[:, 1] >= self.y_outlet)
+        xs = solver.x[solver.cells][:, :, 0]
+        quarter = 0.25 * self.W
+        reaches = (xs.min(axis=1) < quarter) & (xs.max(axis=1) > -quarter)
+        over = reaches & (c[:, 1] >= self.y_outlet)
         return bool(solver.dmesh.allreduce(int(over.sum())) > 0)
 
     # ------------------------------------------------------------------ results

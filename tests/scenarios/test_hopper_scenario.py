@@ -415,8 +415,14 @@ def test_an_arch_spans_the_outlet_and_a_heap_toe_over_its_edge_does_not():
         def allreduce(v):
             return v
 
-    def covered(points):
-        solver = SimpleNamespace(centroid=np.asarray(points, dtype=float), dmesh=_Comm())
+    def covered(points, size=0.004):
+        """Small triangles (``size`` m) centred on ``points``."""
+        c = np.asarray(points, dtype=float)
+        corners = np.array([(-1.0, -0.5), (1.0, -0.5), (0.0, 1.0)]) * size / 2.0
+        x = (c[:, None, :] + corners[None]).reshape(-1, 2)
+        cells = np.arange(len(x)).reshape(-1, 3)
+        solver = SimpleNamespace(centroid=x[cells].mean(axis=1), x=x, cells=cells,
+                                 dmesh=_Comm())
         return exp.outlet_covered(solver)
 
     assert covered([(0.0, y0 + 0.02), (0.3 * W, y0 + 0.03)])  # a dome over the outlet
@@ -424,3 +430,5 @@ def test_an_arch_spans_the_outlet_and_a_heap_toe_over_its_edge_does_not():
     # a heap whose toe rests over the outer quarter of the half outlet, the middle clear
     assert not covered([(0.4 * W, y0 + 0.005), (0.6 * W, y0 + 0.02), (2.0 * W, y0 + 0.1)])
     assert not covered([(0.0, y0 - 0.01)])  # falling below the outlet plane
+    # a coarse cell over a narrow outlet: its centroid beyond the middle, its extent over it
+    assert covered([(0.4 * W, y0 + 0.01)], size=0.5 * W)

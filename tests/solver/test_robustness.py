@@ -126,8 +126,9 @@ def test_step_parts_are_timed_within_the_stage_time(column):
                **_bodies(column))
     assert set(s.timings) == set(TIMED_PARTS) and not any(s.timings.values())
     s.run(Stage(name="timed", duration=1.0, max_steps=50))
-    parts = np.array([s.timings[k] for k in TIMED_PARTS])
-    assert np.all(parts > 0.0)
+    used = [k for k in TIMED_PARTS if k != "pore air"]  # no pore air in this run
+    parts = np.array([s.timings[k] for k in used])
+    assert np.all(parts > 0.0) and s.timings["pore air"] == 0.0
     assert parts.sum() <= s.wall_clock
     assert s.cost_per_cell_step() == pytest.approx(s.wall_clock / (50 * s.n_cells))
 
