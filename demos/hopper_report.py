@@ -63,6 +63,13 @@ def _eq45(W, mu, phi_c=47.3, rho_p=430.0, d50=1e-3, L=0.4):
     return throughput(W, L=L, mu_deg=mu, phi_c_deg=phi_c, rho_p=rho_p, d50=d50)
 
 
+def _eq45_band(ax, ww) -> None:
+    """Eq. 4.5 at mu = 30 deg over the widths ``ww`` (m) with the thesis's +-20 % band."""
+    ax.plot(1e3 * ww, _eq45(ww, 30.0), "r-", label="Eq. 4.5 (thesis)")
+    ax.fill_between(1e3 * ww, 0.8 * _eq45(ww, 30.0), 1.2 * _eq45(ww, 30.0), color="r",
+                    alpha=0.12, label="Eq. 4.5 +-20 % (the thesis's band, Fig. 2.12a)")
+
+
 def report(out: Path, docs: Path | None = None) -> dict:
     out = Path(out)
     figs = out / "figures"
@@ -100,9 +107,7 @@ def outlet_width(out, figs):
     r = np.corrcoef(W, q)[0, 1]
     fig, ax = _fig()
     ww = np.linspace(0.02, 0.11, 100)
-    ax.plot(1e3 * ww, _eq45(ww, 30.0), "r-", label="Eq. 4.5 (thesis)")
-    ax.fill_between(1e3 * ww, 0.8 * _eq45(ww, 30.0), 1.2 * _eq45(ww, 30.0), color="r",
-                    alpha=0.12, label="Eq. 4.5 +-20 % (the thesis's band, Fig. 2.12a)")
+    _eq45_band(ax, ww)
     ax.plot(1e3 * W, q, "bo", label="this solver (G-B, pine as-ground)")
     ax.plot(1e3 * ww, slope * ww + icpt, "b--", lw=0.8, label="line through ours")
     ax.set_xlabel("outlet width W [mm]")
@@ -267,12 +272,11 @@ def pore_air(out, figs):
            "wall_s_dry": [dry[w]["wall_s"] if w in dry else None for w in W]}
     fig, ax = _fig()
     ww = np.linspace(0.02, 0.11, 100)
-    ax.plot(1e3 * ww, _eq45(ww, 30.0), "r-", label="Eq. 4.5 (thesis)")
-    ax.fill_between(1e3 * ww, 0.8 * _eq45(ww, 30.0), 1.2 * _eq45(ww, 30.0), color="r",
-                    alpha=0.12, label="Eq. 4.5 +-20 %")
+    _eq45_band(ax, ww)
     if dry:
         Wd = np.array(sorted(dry))
-        ax.plot(1e3 * Wd, [dry[w]["q_m_kg_s"] for w in Wd], "bo", label="dry (the thesis's model)")
+        ax.plot(1e3 * Wd, [dry[w]["q_m_kg_s"] for w in Wd], "bo",
+                label="dry (the thesis's model)")
     ax.plot(1e3 * W, q, "gs", label="with the pores' air (Darcy, Kozeny-Carman, d50 = 1 mm)")
     ax.set_xlabel("outlet width W [mm]")
     ax.set_ylabel("q_m [kg/s] (whole rig, L = 0.4 m)")
