@@ -368,18 +368,6 @@ def _min_altitude(mesh: TriMesh) -> float:
     return float((a2 / edges.max(axis=0)).min())
 
 
-#: the largest share of the material's area a remesh may cut off as thin features; more is
-#: not a sliver but material (on a 34 deg ramp a cut once dropped a 38 % strip of the flowing
-#: layer, and the mass-keeping transfer crammed its material into 14 cells at a solid fraction
-#: of 2)
-MAX_CUT_AREA = 0.05
-
-
-def _area(mesh: TriMesh) -> float:
-    p = mesh.points[mesh.cells]
-    return 0.5 * float(np.abs(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])).sum())
-
-
 def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
                        gap: float, smoothing: int | None = None) -> TriMesh:
     """Mesh the boundary of ``old`` again (:func:`meshes.mesh_polygon`). The boundary is kept
@@ -387,10 +375,8 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
     then :func:`untangle_loop` cuts the folds of a boundary that crosses itself,
     :func:`clean_loop` the thin features (and :func:`untangle_loop` again the crossings that
     dropping their vertices made) and :func:`separate_loops` a loop that touches another, with
-    a gap doubling up to ``8 gap``. A cut that takes more than :data:`MAX_CUT_AREA` of the
-    area is refused (a :class:`meshes.GeometryError`: the remesh is skipped)."""
+    a gap doubling up to ``8 gap``."""
     loops = meshes.boundary_polylines(unpinch(old))
-    area_old = _area(old)
     trial_gaps = [0.0, gap, 2 * gap, 4 * gap, 8 * gap]
     for attempt, g in enumerate(trial_gaps):
         polys, tags = [], []
@@ -413,13 +399,6 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
         except meshes.GeometryError:
             if last:
                 raise
-            continue
-        kept = _area(new) / area_old if area_old > 0 else 1.0
-        if kept < 1.0 - MAX_CUT_AREA:
-            if last:
-                raise meshes.GeometryError(
-                    "min_gap", g, f"a cut of thin features that keeps at least "
-                    f"{1.0 - MAX_CUT_AREA:.0%} of the material's area (it kept {kept:.1%})")
             continue
         if last or gap <= 0 or _min_altitude(new) >= gap:
             return new

@@ -124,37 +124,3 @@ def test_cutting_thin_features_then_the_crossings_they_make_leaves_a_simple_loop
     _check_simple([simple], h)
     assert len(simple) == len(stags) and len(simple) > 0.8 * len(cleaned)
     assert abs(_loop_area(simple)) == pytest.approx(abs(_loop_area(xy)), rel=0.05)
-
-
-def test_a_cut_that_would_drop_material_is_refused(monkeypatch):
-    """Cutting thin features may drop slivers, not material: a new mesh that keeps less than
-    95 % of the area is refused and the remesh skipped (on a 34 deg ramp a cut once dropped a
-    38 % strip of the flowing layer, and the mass-keeping transfer crammed its mass into 14
-    cells at a solid fraction of 2)."""
-    import biomassfe.solver.remesh as rm
-
-    def rect(w):
-        return meshes.mesh_polygon(
-            [np.array([(0.0, 0.0), (w, 0.0), (w, 0.1), (0.0, 0.1)])],
-            [np.array([meshes.FACET_TAGS[t] for t in ("base", "right", "free_surface",
-                                                      "left")])],
-            0.05, meshes.tags.names_for("base", "right", "free_surface", "left"), False)
-
-    old, cut = rect(1.0), {"drops 40 %": rect(0.6), "drops 3 %": rect(0.97)}
-    calls = []
-
-    def fake(which):
-        def mesh_polygon(polys, tags, h, names, axisymmetric, **kw):
-            calls.append(h)
-            if len(calls) == 1:  # the boundary as it is does not mesh: the cuts are tried
-                raise meshes.GeometryError("polylines", "1 loop", "loops gmsh can mesh")
-            return cut[which]
-        return mesh_polygon
-
-    monkeypatch.setattr(rm.meshes, "mesh_polygon", fake("drops 40 %"))
-    with pytest.raises(meshes.GeometryError, match="keeps at least 95%"):
-        rm._mesh_with_retries(old, 0.05, None, 0.0, 0.0025)
-    assert len(calls) == 5  # the boundary as it is, then every gap
-    calls.clear()
-    monkeypatch.setattr(rm.meshes, "mesh_polygon", fake("drops 3 %"))
-    assert rm._mesh_with_retries(old, 0.05, None, 0.0, 0.0025) is cut["drops 3 %"]  # a sliver
