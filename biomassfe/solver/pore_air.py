@@ -138,8 +138,11 @@ class DarcyPressure:
         #: global nodes on a symmetry line or an axis (no flux across them)
         self.sealed_gid = np.unique(sealed)
         self.n_global = tm.n_points
+        #: the factorised conductance of the free nodes (None: not yet, or no free node)
         self._lu = None
         self._free = None
+        #: no boundary open to the atmosphere (or a singular conductance): no pressure
+        self._trapped = False
 
     def _gather(self, *arrays):
         comm = self.dmesh.comm
@@ -190,7 +193,7 @@ class DarcyPressure:
             refresh = True
         if refresh or self._lu is None:
             self._factorise(x, cells, void_ratio, walls, capture)
-        if self._lu is False:
+        if self._trapped:
             return np.full(len(dm.node_gid), np.nan)
         n = self.n_global
         p = np.zeros(n)
@@ -240,11 +243,9 @@ class DarcyPressure:
         fixed[bedge[open_edges].ravel()] = True
         free = topo["used"] & ~fixed
         self._free = free
-        if not free.any():
-            self._lu = None
-            return
-        if not fixed.any():
-            self._lu = False
+        self._lu = None
+        self._trapped = bool(free.any() and not fixed.any())
+        if not free.any() or self._trapped:
             return
         idx = np.full(n, -1, dtype=np.int64)
         nf = int(free.sum())
@@ -259,4 +260,4 @@ class DarcyPressure:
             self._lu = splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                             options={"SymmetricMode": True})
         except RuntimeError:  # singular: a region sealed from the atmosphere
-            self._lu = False
+            self._trapped = True
