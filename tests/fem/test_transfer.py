@@ -365,50 +365,77 @@ def _masses(mesh, rho):
 @pytest.mark.parametrize("top_new", [2.1, 1.997])
 def test_local_conservation_keeps_each_cells_mass_where_the_domain_changed(top_new):
     """A remesh whose boundary moved (closed a crack: the new domain reaches 0.1 m past the
-    old top; cut a tongue: it ends 3 mm below it). ``"global"`` rescales every cell of the
-    column by the same factor; ``"local"`` keeps the mass exactly and the change where it
-    happened: the band past the old top holds (next to) nothing, the material cut off goes
-    into the cells beside the cut, no more than LOCAL_CAP denser (the rest spills over)."""
-    from biomassfe.fem.kernels.transfer import LOCAL_CAP, UNCOVERED_SHARE
+    old top; cut a tongue: it ends 3 mm below it) on a column whose top 0.3 m is looser
+    (e = 1.0 over 0.8). ``"global"`` rescales every cell of the column by the same factor;
+    ``"local"`` keeps the mass exactly and the change where it happened: the band past the
+    old top holds (next to) nothing, the material cut off goes into the loose cells beside
+    the cut, and no cell gets denser than the densest old one."""
+    from biomassfe.fem.kernels.transfer import UNCOVERED_SHARE
 
     old = meshes.column(1.0, 2.0, 0.05)
     new = meshes.column(1.0, top_new, 0.05)
     sig = np.diag([-1e3, -2e3, -1.5e3])
-    e0, rho_p = 0.8, 430.0
-    m_old = _masses(old, rho_p / (1 + e0))
-    res = {c: transfer_cell_state(old, new, _state(old.n_cells, sig, e0), DECLARED,
+    e0, e_top, rho_p = 0.8, 1.0, 430.0
+    e_old = np.where(_centroids(old)[:, 1] > 1.7, e_top, e0)
+    m_old = old.cell_areas() * rho_p / (1 + e_old)
+    res = {c: transfer_cell_state(old, new, _state(old.n_cells, sig, e_old), DECLARED,
                                   particle_density=rho_p, cell_mass=m_old, conservative=c)
            for c in ("global", "local")}
-    y = new.points[new.cells].mean(axis=1)[:, 1]
-    far = y < 1.8
+    y = _centroids(new)[:, 1]
+    far = y < 1.6
     loc, glob = res["local"], res["global"]
     # the global factor moves every cell; the local remap leaves the cells away from the
-    # change as they were (past the old top) or moves them by what the cap spills over from
-    # the cells beside a cut (a cell that lost its top 3 mm of 5 cm packs it into the rest)
-    moved_global = np.abs(glob.state.void_ratio[far] - e0).min()
-    moved_local = np.abs(loc.state.void_ratio[far] - e0).max()
-    assert moved_global > 1e-3
-    if top_new > 2.0:
-        assert moved_local < 1e-12
-        assert np.allclose(loc.cell_mass[far], _masses(new, rho_p / (1 + e0))[far], rtol=1e-12)
-    else:
-        assert moved_local < 0.3 * moved_global
+    # change exactly as they were
+    assert np.abs(glob.state.void_ratio[far] - e0).min() > 1e-4
+    assert np.abs(loc.state.void_ratio[far] - e0).max() < 1e-12
+    assert np.allclose(loc.cell_mass[far], new.cell_areas()[far] * rho_p / (1 + e0),
+                       rtol=1e-12)
     assert np.allclose(loc.state.stress, sig, rtol=0, atol=1e-9)
     phi = 1.0 / (1.0 + loc.state.void_ratio)
     solid = float(phi @ new.cell_areas()) * rho_p
+    assert phi.max() <= 1.0 / (1 + e0) * (1 + 1e-12)  # never denser than the densest old
     if top_new > 2.0:  # past the old top: next to no material there, the mass kept
         beyond = new.points[new.cells][:, :, 1].min(axis=1) >= 2.0 - 1e-12  # wholly past it
-        assert np.all(phi[beyond] <= 1.0001 * UNCOVERED_SHARE / (1 + e0))
-        extra = UNCOVERED_SHARE * 0.1 / 2.0  # what the empty band's floor adds
+        assert np.all(phi[beyond] <= 1.0001 * UNCOVERED_SHARE / (1 + e_top))
+        extra = UNCOVERED_SHARE * 0.1 / 2.0 * (1 + e0) / (1 + e_top)  # the empty band's floor
         assert loc.cell_mass.sum() == pytest.approx(m_old.sum(), rel=1.01 * extra)
         assert solid == pytest.approx(m_old.sum(), rel=1.01 * extra)
-    else:  # cut: the mass kept to round-off, the cells beside the cut denser
+    else:  # cut: the mass kept to round-off, the loose cells beside the cut denser
         assert loc.cell_mass.sum() == pytest.approx(m_old.sum(), rel=1e-12)
         assert solid == pytest.approx(m_old.sum(), rel=1e-12)
-        top = y > 1.9
-        assert phi[top].max() > 1.001 / (1 + e0)
-        assert phi.max() <= (1 + LOCAL_CAP) / (1 + e0) * (1 + 1e-12)
+        assert phi[y > 1.95].max() > 1.03 / (1 + e_top)
+        assert np.abs(loc.state.void_ratio[(y > 1.75) & (y < 1.9)] - e_top).max() < 1e-12
     assert loc.report.correction == 1.0
+
+
+def test_a_cut_through_a_uniformly_dense_sample_is_spread_over_it():
+    """Every cell at the densest state: what a cut takes off fits nowhere below the limit, so
+    it goes to every cell by one factor (the global correction on the excess alone), and the
+    densest solid fraction rises by exactly the share cut off (3 mm of 2 m), not more."""
+    old = meshes.column(1.0, 2.0, 0.05)
+    new = meshes.column(1.0, 1.997, 0.05)
+    e0, rho_p = 0.8, 430.0
+    m_old = old.cell_areas() * rho_p / (1 + e0)
+    out = transfer_cell_state(old, new, _state(old.n_cells, 0.0, e0), DECLARED,
+                              particle_density=rho_p, cell_mass=m_old, conservative="local")
+    phi = 1.0 / (1.0 + out.state.void_ratio)
+    assert float(phi @ new.cell_areas()) * rho_p == pytest.approx(m_old.sum(), rel=1e-12)
+    assert phi.max() == pytest.approx(2.0 / 1.997 / (1 + e0), rel=1e-9)
+    assert phi.min() == pytest.approx(phi.max(), rel=1e-9)
+
+
+def _chain_remap(n: int):
+    """A bare local remap over ``n`` unit cells in a row, each the neighbour of the next."""
+    from scipy import sparse
+
+    from biomassfe.fem.kernels.transfer import _LocalRemap
+
+    remap = _LocalRemap.__new__(_LocalRemap)
+    remap.v_new = np.ones(n)
+    i = np.arange(n - 1)
+    remap.adjacency = sparse.csr_matrix((np.ones(2 * (n - 1)), (np.r_[i, i + 1], np.r_[i + 1, i])),
+                                        shape=(n, n))
+    return remap
 
 
 # --------------------------------------------------------------------------- options, errors
@@ -482,25 +509,47 @@ def test_cost_of_one_transfer_on_twenty_thousand_cells():
     assert best_state + best_nodal < 2.0  # generous for a loaded CI machine; ~0.1 s expected
 
 
-def test_local_cap_keeps_the_mass_and_never_reaches_a_void_ratio_of_zero():
-    """The cap of the local remap (see the test above): one remesh raises the densest solid
-    fraction by at most LOCAL_CAP and at most halves the smallest void ratio, so it cannot reach
-    e <= 0 (a cap of 10 % above the densest cell alone can, remesh after remesh, on a ramp),
-    and with every cell at the limit the mass stays."""
-    from biomassfe.fem.kernels.transfer import LOCAL_CAP, _LocalRemap
+def test_local_cap_keeps_the_excess_near_and_cannot_ratchet():
+    """The cap of the local remap: the limit is the densest old cell itself (no margin), an
+    overloaded cell's excess goes to the neighbours with room, the nearest first, and cells
+    farther than the rings stay as they were; the total is kept. Applied remesh after
+    remesh to a cell that receives cut-off material every time, the densest solid fraction
+    does not rise at all while there is room, and by no more than the share that did not fit
+    once there is none (a cap of 10 % above the densest cell ratcheted a dense hopper charge
+    to e = 0)."""
+    from biomassfe.fem.kernels.transfer import LOCAL_RINGS, _LocalRemap
 
-    for e in (0.78, 0.3, 0.05, 1e-3):
-        phi = 1.0 / (1.0 + e)
-        cap = _LocalRemap.densest(np.array([phi, 0.5 * phi]))
-        assert cap <= (1.0 + LOCAL_CAP) * phi * (1 + 1e-12)
-        assert 1.0 / cap - 1.0 >= 0.5 * e * (1 - 1e-12)
-    remap = _LocalRemap.__new__(_LocalRemap)
-    remap.v_new = np.array([1.0, 2.0, 1.0])
-    amount = np.array([3.0, 5.0, 4.0])
-    capped = remap.cap(amount, 1.5)  # every cell over 1.5 per volume
+    phi = np.array([0.6, 0.55, 0.5])
+    assert _LocalRemap.densest(phi) == 0.6
+    n = 12
+    remap = _chain_remap(n)
+    amount = np.full(n, 0.4)
+    amount[0] = 0.9  # beside a cut: 0.3 over the limit of 0.6
+    capped = remap.cap(amount, 0.6)
     assert capped.sum() == pytest.approx(amount.sum(), rel=1e-12)
-    some = remap.cap(np.array([3.0, 1.0, 1.0]), 2.0)  # one over: the rest take its excess
-    assert some.sum() == pytest.approx(5.0, rel=1e-12) and some[0] == pytest.approx(2.0)
+    assert capped.max() <= 0.6 * (1 + 1e-12)
+    assert capped[1] == pytest.approx(0.6, rel=1e-9)  # the nearest neighbour filled first
+    assert capped[2] == pytest.approx(0.5, rel=1e-6)  # then the next, with what is left
+    assert np.allclose(capped[LOCAL_RINGS + 1:], 0.4, rtol=0, atol=1e-9)  # beyond: untouched
+    assert remap.spill[2] < 1e-9  # nothing left for the whole sample but a trace
+
+    # no room within the rings: the rest into the room left anywhere, in proportion to it
+    full = np.full(n, 0.6)
+    full[0], full[-1] = 0.9, 0.3
+    capped = remap.cap(full, 0.6)
+    assert capped.sum() == pytest.approx(full.sum(), rel=1e-12)
+    assert capped[-1] == pytest.approx(0.6, rel=1e-6) and capped.max() <= 0.6 * (1 + 1e-12)
+
+    # every cell at the limit: one factor over all, the densest rising by what did not fit
+    state = np.full(n, 0.6)
+    for _ in range(50):
+        densest = state.max()  # the old cells' densest
+        state[0] += 0.006  # 0.1 % of the total cut off into one cell at every remesh
+        state = remap.cap(state, densest)
+    total = 0.6 * n + 50 * 0.006
+    assert state.sum() == pytest.approx(total, rel=1e-12)
+    assert state.max() == pytest.approx(state.min(), rel=1e-9)  # spread, not crammed
+    assert state.max() == pytest.approx(total / n, rel=1e-9)  # +4 %, where 10 % a remesh was x117
 
 
 def test_a_transfer_never_leaves_a_cell_without_voids(sheared_column):

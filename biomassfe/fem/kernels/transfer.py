@@ -35,6 +35,7 @@ is reported in :class:`TransferReport` and logged. With ``conservative="local"``
 hands its mass to the new cells overlapping it instead, in proportion to the overlap: the total
 is kept exactly and a change of the domain stays where it happened (a new cell's part beyond
 the old boundary holds nothing; what a new boundary cut off goes into the cells beside the cut,
+and on into their neighbours as far as none gets denser than the densest old cell,
 :class:`_LocalRemap`). The solver's fixed cell masses (see :mod:`biomassfe.fem.kernels.mass`),
 if passed, are transferred the same way as the density ``m_e / V_e`` and corrected to the same
 total.
@@ -594,6 +595,11 @@ class TransferReport:
         carried (round-off for a rebuilt boundary, more if the domains differ).
     n_pairs : int
         Overlapping (new, old) pairs the averages were taken over.
+    over_cap : float
+        With ``conservative="local"``: the share of the mass the new cells beside a cut
+        received beyond the densest old cell's density and handed on (0 otherwise).
+    spread : float
+        The part of it the neighbours could not hold, spread over the whole sample.
     """
 
     mass_before: float
@@ -605,6 +611,8 @@ class TransferReport:
     n_outside: int
     max_projection: float
     n_pairs: int
+    over_cap: float = 0.0
+    spread: float = 0.0
 
     @property
     def raw_drift(self) -> float:
@@ -618,6 +626,8 @@ class TransferReport:
             f"{self.raw_drift:+.2e}, correction x{self.correction:.12f}); uncovered "
             f"{self.uncovered:.1e}, {self.n_outside} points outside the old domain by <= "
             f"{self.max_projection:.1e} m"
+            + (f"; {self.over_cap:.1e} of the mass over the densest old cell handed on, "
+               f"{self.spread:.1e} of it over the whole sample" if self.over_cap else "")
         )
 
 
@@ -682,9 +692,25 @@ class _Averager:
 #: with ``conservative="local"``, the share of its nearest old cell's density a new cell wholly
 #: outside the old domain gets (a void the remesh closed holds next to no material)
 UNCOVERED_SHARE = 1e-3
-#: with ``conservative="local"``, how much denser than the densest old cell a new cell may get
-#: from the material cut off beside it
-LOCAL_CAP = 0.1
+#: with ``conservative="local"``, how many rings of neighbours around a new cell that received
+#: more than it can hold take its excess before the rest is spread over the whole sample
+LOCAL_RINGS = 3
+
+
+def _cell_adjacency(cells: np.ndarray):
+    """Sparse (n, n) 0/1 matrix of the cells that share an edge."""
+    from scipy import sparse
+
+    n = len(cells)
+    edges = np.sort(cells[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    owner = np.repeat(np.arange(n), 3)
+    key = edges[:, 0].astype(np.int64) * (int(cells.max()) + 1) + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, owner = key[order], owner[order]
+    twin = np.flatnonzero(key[1:] == key[:-1])
+    a, b = owner[twin], owner[twin + 1]
+    rows, cols = np.r_[a, b], np.r_[b, a]
+    return sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
 
 
 class _LocalRemap:
@@ -696,7 +722,8 @@ class _LocalRemap:
     boundary (a crack or a notch it closed) holds nothing. An old cell no new cell overlaps
     (a crumb left out) gives its amount to the new cell nearest to its centroid; a new cell
     wholly outside the old domain gets :data:`UNCOVERED_SHARE` of its nearest old cell's
-    density (next to nothing, so that its void ratio is defined)."""
+    density (next to nothing, so that its void ratio is defined). No new cell is made denser
+    than the densest old cell (:meth:`cap`)."""
 
     def __init__(self, old_mesh, new_mesh, pairs: _Pairs, fallback, v_old, v_new):
         real = ~np.asarray(fallback, dtype=bool)
@@ -712,6 +739,10 @@ class _LocalRemap:
         self.empty_tgt = pairs.tgt[~real]
         self.empty_src = pairs.src[~real]
         self.v_old, self.v_new = np.asarray(v_old), np.asarray(v_new)
+        self.adjacency = _cell_adjacency(np.asarray(new_mesh.cells))
+        #: what the last :meth:`cap` did: (excess, kept in the rings, spread over the sample)
+        #: as fractions of the total
+        self.spill = (0.0, 0.0, 0.0)
 
     def __call__(self, amount: np.ndarray) -> np.ndarray:
         amount = np.asarray(amount, dtype=float)
@@ -723,34 +754,61 @@ class _LocalRemap:
         return out
 
     def cap(self, amount: np.ndarray, densest: float) -> np.ndarray:
-        """``amount`` (per new cell) with no cell denser than ``densest`` (amount per volume):
-        the excess of a cell that received a large cut-off part goes to the others in
-        proportion to what they hold (the total is kept; were every cell at the limit, all
-        would share the rest alike)."""
+        """``amount`` (per new cell) with no cell denser than ``densest`` (amount per volume,
+        the densest old cell's), the total kept exactly.
+
+        A cell over the limit (one beside a cut that received the cut-off part) keeps the
+        limit and hands the excess on to its neighbours, in proportion to the room they have
+        below the limit (a full neighbour passes it further), over :data:`LOCAL_RINGS`
+        rings. What the rings cannot hold is spread over the whole sample, first into the
+        room left anywhere, in proportion to it; only if no cell has room left is every cell
+        scaled by one factor, the global correction on the excess alone. So a remesh cannot
+        raise the densest solid fraction except by that last factor, ``1 + (what did not
+        fit) / total``: remesh after remesh, no cell ratchets towards a void ratio of zero
+        (a cap relative to the densest cell let one rise 10 % per remesh, and a dense hopper
+        charge reached e = 0 that way)."""
         amount = np.array(amount, dtype=float)
         total = float(amount.sum())
+        if total <= 0.0:
+            return amount
         limit = densest * self.v_new
-        for _ in range(16):
-            over = amount > limit * (1.0 + 1e-12)
-            if not over.any():
-                break
-            free = ~over
-            if not free.any():
-                return limit * (total / float(limit.sum()))
-            excess = float((amount[over] - limit[over]).sum())
-            amount[over] = limit[over]
-            amount[free] *= 1.0 + excess / max(float(amount[free].sum()), 1e-300)
+        excess = np.maximum(amount - limit, 0.0)
+        first = float(excess.sum())
+        if first <= 1e-14 * total:
+            self.spill = (0.0, 0.0, 0.0)
+            return amount
+        amount -= excess
+        adj = self.adjacency
+        for _ in range(LOCAL_RINGS):
+            room = np.maximum(limit - amount, 0.0)
+            # a full neighbour takes a trace so that the excess can pass through it
+            weight = room + 1e-9 * limit
+            reach = adj @ weight
+            has = (excess > 0) & (reach > 0)
+            flow = np.zeros_like(excess)
+            flow[has] = excess[has] / reach[has]
+            amount += weight * (adj.T @ flow)
+            excess[has] = 0.0
+            excess += np.maximum(amount - limit, 0.0)
+            amount = np.minimum(amount, limit)
+        left = float(excess.sum())
+        if left > 0.0:
+            room = np.maximum(limit - amount, 0.0)
+            free = float(room.sum())
+            if free >= left:
+                amount += room * (left / free)
+            else:
+                amount += room
+                amount *= total / float(amount.sum())
+        amount *= total / float(amount.sum())  # round-off of the passes
+        self.spill = (first / total, (first - left) / total, left / total)
         return amount
 
     @staticmethod
     def densest(phi_old: np.ndarray) -> float:
-        """The solid fraction no new cell may exceed: :data:`LOCAL_CAP` above the densest old
-        cell's, and never beyond a void ratio of half the smallest old one, so one remesh
-        cannot take a cell to a void ratio of zero (a cell that receives cut-off material at
-        every remesh still could, over many; the model's own response between remeshes, e.g.
-        ``Hypoplastic.densest_limit``, has to push it back)."""
-        e_min = 1.0 / float(phi_old.max()) - 1.0
-        return min((1.0 + LOCAL_CAP) * float(phi_old.max()), 1.0 / (1.0 + 0.5 * e_min))
+        """The solid fraction no new cell may exceed: the densest old cell's (see
+        :meth:`cap`)."""
+        return float(phi_old.max())
 
 
 def _overlap_pairs(
@@ -879,6 +937,7 @@ def transfer_cell_state(
     v_new = _cell_volumes(new_mesh, depth)
     rho_p = float(particle_density)
     e_mass = (math.nan, math.nan, 1.0)
+    remap = None
     if void_ratio is not None:
         phi_old = 1.0 / (1.0 + np.asarray(state.fields[void_ratio], dtype=float))
         if conservative == "local":
@@ -909,12 +968,9 @@ def transfer_cell_state(
             raise ValueError(f"cell_mass: shape {m_old.shape}; expected ({old_mesh.n_cells},)")
         rho_old = m_old / v_old
         if conservative == "local":
-            rise = 1.0 + LOCAL_CAP
             if void_ratio is None:
                 remap = _LocalRemap(old_mesh, new_mesh, pairs, fallback, v_old, v_new)
-            else:  # the bulk density may rise as far as the solid fraction
-                rise = phi_cap / float(phi_old.max())
-            new_mass = remap.cap(remap(m_old), rise * float(rho_old.max()))
+            new_mass = remap.cap(remap(m_old), float(rho_old.max()))
         else:
             new_mass = avg.mean(rho_old) * v_new
         before, raw = float(m_old.sum()), float(new_mass.sum())
@@ -942,6 +998,8 @@ def transfer_cell_state(
         n_outside=int(np.count_nonzero(where.outside)),
         max_projection=float(where.distance.max(initial=0.0)),
         n_pairs=len(pairs.w),
+        over_cap=remap.spill[0] if remap is not None else 0.0,
+        spread=remap.spill[2] if remap is not None else 0.0,
     )
     logger.info("%s", report)
     return CellTransfer(out, new_mass, report)
