@@ -377,7 +377,8 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
                "steps": solver.step, "remeshes": solver.remeshes, "ranks": comm.size,
                "wall_s": wall, "cost_per_cell_step_s": totals.cost_per_cell_step(),
                "timings_s": totals.timings, "remesh_s": remesher.seconds,
-               "remesh_skipped": len(remesher.failures), "recoveries": recoveries}
+               "remesh_skipped": len(remesher.failures),
+               "remesh_handed_on": _handed_on(remesher.reports), "recoveries": recoveries}
     summary = _finite(summary)
     if rank0:
         write_json(out / "summary.json", summary)
@@ -387,6 +388,16 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
     if sc.output.render and fields is not None and rank0:
         _render(exp, out, sc, solver, say)
     return summary
+
+
+def _handed_on(reports) -> dict:
+    """What the remeshes that keep the mass cell by cell moved because of cuts: how many
+    handed mass on beyond the densest old cell, the largest share of the mass one of them
+    handed on, and the largest share that went over the whole sample."""
+    moved = [r for r in reports if r.handed_on > 0.0]
+    return {"remeshes": len(moved),
+            "max_share": max((r.handed_on for r in moved), default=0.0),
+            "max_spread_share": max((r.spread for r in moved), default=0.0)}
 
 
 class _Totals:

@@ -136,6 +136,11 @@ class RemeshReport:
     cells_after: int
     mass_before: float
     mass_transferred: float
+    #: with ``local_mass``: the share of the mass that cells beside a cut received beyond the
+    #: densest old cell's density and handed on to their neighbours, and the part of it that
+    #: went over the whole sample (:class:`biomassfe.fem.kernels.transfer.TransferReport`)
+    handed_on: float = 0.0
+    spread: float = 0.0
 
     @property
     def mass_error(self) -> float:
@@ -532,20 +537,22 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
         report = moved.report
         cells_new = {nm: moved.state.fields[nm] for nm in names}
         payload = (new, cells_new, v_new, moved.cell_mass, float(report.mass_before),
-                   float(report.mass_after_raw), len(merged["gid"]))
+                   float(report.mass_after_raw), len(merged["gid"]),
+                   float(report.over_cap), float(report.spread))
     elif comm.rank == 0:
         payload = new
     if comm.size > 1:
         payload = comm.bcast(payload, root=0)
     if isinstance(payload, meshes.GeometryError):
         raise payload
-    new, cells_new, v_new, mass_new, m_before, m_after, n_before = payload
+    new, cells_new, v_new, mass_new, m_before, m_after, n_before, handed_on, spread = payload
     from constitutive import State
 
     state = State(**{nm: np.asarray(cells_new[nm]) for nm in names})
     solver.rebuild(DistributedMesh(new, comm), state=state, velocity=v_new, cell_mass=mass_new)
     return RemeshReport(step=solver.step, time=solver.t, cells_before=int(n_before),
-                        cells_after=new.n_cells, mass_before=m_before, mass_transferred=m_after)
+                        cells_after=new.n_cells, mass_before=m_before, mass_transferred=m_after,
+                        handed_on=handed_on, spread=spread)
 
 
 def min_angle(solver) -> float:

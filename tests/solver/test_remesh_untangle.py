@@ -124,3 +124,29 @@ def test_cutting_thin_features_then_the_crossings_they_make_leaves_a_simple_loop
     _check_simple([simple], h)
     assert len(simple) == len(stags) and len(simple) > 0.8 * len(cleaned)
     assert abs(_loop_area(simple)) == pytest.approx(abs(_loop_area(xy)), rel=0.05)
+
+
+def test_a_remesh_that_keeps_the_mass_cell_by_cell_reports_what_it_handed_on():
+    """A uniform block with a thin tongue (2 mm thick, 0.2 m long), remeshed with
+    ``local_mass``: the new cells along the tongue overlap the old ones differently, and
+    what some receive beyond the block's own density (the densest old cell) goes on to
+    their neighbours, none of which has room, and finally over the sample. The report says
+    how much; the mass is kept to round-off and no cell ends denser than the block by more
+    than what was spread."""
+    pytest.importorskip("dolfinx")
+    import constitutive
+    from biomassfe.solver import Solver
+    from biomassfe.solver.remesh import remesh
+
+    h = 0.05
+    loop = np.array([[0, 0], [0.2, 0], [0.2, 0.196], [0.4, 0.1985], [0.2, 0.198], [0.2, 0.2],
+                     [0, 0.2]])
+    mesh = meshes.mesh_polygon([loop], [[1] * len(loop)], h, names={"free_surface": 1})
+    s = Solver(mesh, constitutive.get("hypoplastic", "pine-as-ground"), void_ratio=1.0)
+    m0 = s.total_mass()
+    tongue = float(s.cell_mass[s.x[s.cells].mean(axis=1)[:, 0] > 0.2].sum())
+    rep = remesh(s, h, local_mass=True)
+    assert 0.0 < rep.handed_on <= tongue / m0
+    assert 0.0 < rep.spread <= rep.handed_on
+    assert abs(s.total_mass() - m0) < 1e-12 * m0 and s.dilute == 0.0
+    assert s.state.void_ratio.min() >= 2.0 / (1.0 + rep.spread) - 1.0 - 1e-12  # e_old = 1
