@@ -14,8 +14,10 @@ Two methods, as in thesis sec. 3.2.3 and 3.4.1:
   W_cr), a least-squares line through (W, q_m), and its intersection with the W axis.
 
 ``DIR/summary.json`` has ``w_cr_m``, ``w_cr_bounds_m``, ``w_cr_extrapolated_m`` (with its
-standard error) and every run made (width, rate, verdict, folder); every run folder is kept
-under ``DIR/runs/``.
+standard error), ``widest_arching_m`` and ``monotonic`` (near its threshold a discharge is
+chaotic: a width above the dichotomy's W_cr may arch too, found by the extrapolation runs or
+the bracket; every run wider than ``widest_arching_m`` flowed, the bound a design wants) and
+every run made (width, rate, verdict, folder); every run folder is kept under ``DIR/runs/``.
 """
 
 from __future__ import annotations
@@ -174,7 +176,14 @@ def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
                 "(at least 2 needed)")
     if note:
         say(f"[wcr] {note}")
+    # a designer's bound: every run wider than the widest one that arched flowed
+    widest = max(r["width_m"] for r in runs if r["arching"])
+    monotonic = widest < hi
+    if not monotonic:
+        say(f"[wcr] not monotonic: W = {1e3 * widest:.2f} mm arched, above the dichotomy's "
+            f"W_cr; every run wider than that flowed")
     summary = {"w_cr_m": w_cr, "w_cr_tolerance_m": 0.5 * (hi - lo), "w_cr_bounds_m": [lo, hi],
+               "widest_arching_m": widest, "monotonic": monotonic,
                "w_cr_extrapolated_m": w_ext, "w_cr_extrapolated_stderr_m": w_err,
                "extrapolation_note": note,
                "tol_m": tol, "ranks": size, "wall_s": time.perf_counter() - t0,

@@ -243,6 +243,28 @@ def test_wcr_dichotomy_and_extrapolation_logic(tmp_path, monkeypatch):
     assert abs(s["w_cr_m"] - 0.0205) <= 5e-4 + 1e-12
     widths = [r["width_m"] for r in s["runs"]]
     assert 0.015 in widths and max(widths) < 0.07  # halved from the narrowest flowing one
+    assert s["monotonic"] and s["widest_arching_m"] < 0.0205
+
+
+def test_wcr_reports_an_arching_width_above_the_dichotomy(tmp_path, monkeypatch):
+    """Near its threshold a discharge is chaotic: the stand-in rig arches below 20.5 mm and
+    again between 29 and 32 mm. The dichotomy finds 20.5 mm; an extrapolation run at 1.5 W_cr
+    (30.75 mm) arches, and the summary says the search was not monotonic and that every run
+    wider than 30.75 mm flowed."""
+    from biomassfe.scenarios import wcr
+
+    def fake(sc_data, source, overrides, width, out, tag, comm, decided):
+        arch = width < 0.0205 or 0.029 < width < 0.032
+        q = 1e-4 if arch else 100.0 * (width - 0.02)
+        return {"width_m": width, "status": "ok", "q_m_kg_s": q, "arching": arch,
+                "folder": str(out), "role": tag}
+
+    monkeypatch.setattr(wcr, "_one", fake)
+    s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w", tol=5e-4)
+    assert abs(s["w_cr_m"] - 0.0205) <= 5e-4 + 1e-12
+    assert not s["monotonic"]
+    assert s["widest_arching_m"] == pytest.approx(1.5 * s["w_cr_m"], rel=1e-12)
+    assert all(not r["arching"] for r in s["runs"] if r["width_m"] > s["widest_arching_m"])
 
 
 def test_ctrl_c_keeps_the_last_checkpoint_and_the_run_resumes(tmp_path, monkeypatch):
