@@ -93,6 +93,23 @@ def _run(args) -> int:
     return 0
 
 
+#: a remesh that handed on more than this share of the mass is named in the printed summary
+CUT_NOTE_SHARE = 0.05
+
+
+def cut_note(s: dict) -> str | None:
+    """What to tell of a run's largest remesh cut (``summary.json`` ``remesh_handed_on``), if
+    it handed on more than :data:`CUT_NOTE_SHARE` of the mass."""
+    cut = s.get("remesh_handed_on") or {}
+    if cut.get("max_share", 0.0) <= CUT_NOTE_SHARE:
+        return None
+    area = cut.get("max_area_change")
+    size = f"{-100 * area:.0f} % of the material's area" if area is not None else "a part"
+    return (f"a remesh at t = {cut['max_at_s']:.3g} s cut {size} (thin features below a "
+            f"cell) and handed {100 * cut['max_share']:.0f} % of the mass on to the cells "
+            "around")
+
+
 def _print_summary(s: dict, out) -> None:
     from mpi4py import MPI
 
@@ -105,6 +122,9 @@ def _print_summary(s: dict, out) -> None:
     lines = [f"{s['scenario']}: {s['model']} ({s['params']}){air}, {s['cells']} cells, "
              f"{s['steps']} steps, {s['wall_s']:.1f} s wall, stopped: {s['stop_reason']}"]
     lines += experiment_class(s["kind"]).summary_lines(s)
+    note = cut_note(s)
+    if note:
+        lines.append(f"  note: {note}")
     lines.append(f"  results in {out}/ (summary.json, history.csv, plots/, pictures/, fields/)")
     print("\n".join(lines))
 

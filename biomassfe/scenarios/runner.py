@@ -395,8 +395,12 @@ def _handed_on(reports) -> dict:
     handed mass on beyond the densest old cell, the largest share of the mass one of them
     handed on, and the largest share that went over the whole sample."""
     moved = [r for r in reports if r.handed_on > 0.0]
+    top = max(moved, key=lambda r: r.handed_on, default=None)
     return {"remeshes": len(moved),
-            "max_share": max((r.handed_on for r in moved), default=0.0),
+            "max_share": top.handed_on if top else 0.0,
+            "max_at_s": top.time if top else None,
+            "max_area_change": (top.area_after / top.area_before - 1.0
+                                if top and top.area_before > 0 else None),
             "max_spread_share": max((r.spread for r in moved), default=0.0)}
 
 

@@ -141,6 +141,10 @@ class RemeshReport:
     #: went over the whole sample (:class:`biomassfe.fem.kernels.transfer.TransferReport`)
     handed_on: float = 0.0
     spread: float = 0.0
+    #: the material's area [m^2] before and after (a cut of the boundary's thin features
+    #: shows as a loss)
+    area_before: float = 0.0
+    area_after: float = 0.0
 
     @property
     def mass_error(self) -> float:
@@ -538,21 +542,24 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
         cells_new = {nm: moved.state.fields[nm] for nm in names}
         payload = (new, cells_new, v_new, moved.cell_mass, float(report.mass_before),
                    float(report.mass_after_raw), len(merged["gid"]),
-                   float(report.over_cap), float(report.spread))
+                   float(report.over_cap), float(report.spread),
+                   float(old.cell_areas().sum()), float(new.cell_areas().sum()))
     elif comm.rank == 0:
         payload = new
     if comm.size > 1:
         payload = comm.bcast(payload, root=0)
     if isinstance(payload, meshes.GeometryError):
         raise payload
-    new, cells_new, v_new, mass_new, m_before, m_after, n_before, handed_on, spread = payload
+    (new, cells_new, v_new, mass_new, m_before, m_after, n_before, handed_on, spread,
+     area_before, area_after) = payload
     from constitutive import State
 
     state = State(**{nm: np.asarray(cells_new[nm]) for nm in names})
     solver.rebuild(DistributedMesh(new, comm), state=state, velocity=v_new, cell_mass=mass_new)
     return RemeshReport(step=solver.step, time=solver.t, cells_before=int(n_before),
                         cells_after=new.n_cells, mass_before=m_before, mass_transferred=m_after,
-                        handed_on=handed_on, spread=spread)
+                        handed_on=handed_on, spread=spread, area_before=area_before,
+                        area_after=area_after)
 
 
 def min_angle(solver) -> float:

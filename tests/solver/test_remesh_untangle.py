@@ -150,3 +150,19 @@ def test_a_remesh_that_keeps_the_mass_cell_by_cell_reports_what_it_handed_on():
     assert 0.0 < rep.spread <= rep.handed_on
     assert abs(s.total_mass() - m0) < 1e-12 * m0 and s.dilute == 0.0
     assert s.state.void_ratio.min() >= 2.0 / (1.0 + rep.spread) - 1.0 - 1e-12  # e_old = 1
+
+
+def test_the_printed_summary_names_a_remesh_that_cut_a_large_part():
+    """A remesh that cut a thin part of the domain and handed its mass on (a thin layer at
+    the end of a ramp: 42 % of the area in one remesh of a DP-mu(I) run) is named in the
+    summary a run prints, with its time and size; a small one is not."""
+    from biomassfe.scenarios.cli import CUT_NOTE_SHARE, cut_note
+
+    for share, shown in ((0.37, True), (0.5 * CUT_NOTE_SHARE, False)):
+        s = {"remesh_handed_on": {"remeshes": 3, "max_share": share, "max_at_s": 14.56,
+                                  "max_area_change": -0.42, "max_spread_share": 0.28}}
+        note = cut_note(s)
+        assert (note is not None) == shown
+        if shown:
+            assert "t = 14.6 s cut 42 %" in note and "37 % of the mass" in note
+    assert cut_note({}) is None  # a run without the record (an older summary)
