@@ -326,7 +326,10 @@ def run(sc: Scenario, out: str | Path, *, resume: bool = False, overwrite: bool 
                     if len(recoveries) >= r.max_recoveries or not exc.snapshot:
                         raise
                     totals.add(solver)
-                    solver = _recover(exp, solver, exc, failure, comm, remesher, r)
+                    again = bool(recoveries) and abs(exc.time - recoveries[-1]["time_s"]) \
+                        < REPEAT_WINDOW_S
+                    solver = _recover(exp, solver, exc, failure, comm, remesher, r,
+                                      back_further=again, not_before=phase_t0)
                     recoveries.append({"time_s": exc.time, "step": exc.step,
                                        "where": exc.where, "error": str(exc),
                                        "resumed_at_s": solver.t})
@@ -424,11 +427,19 @@ class _Totals:
         return self.wall / max(self.cell_steps, 1.0)
 
 
-def _recover(exp, solver, exc, failure: Path, comm, remesher, r):
+#: a failure within this many seconds of the one before is "the same place again"
+REPEAT_WINDOW_S = 0.01
+
+
+def _recover(exp, solver, exc, failure: Path, comm, remesher, r, back_further=False,
+             not_before=-math.inf):
     """A solver continuing from the last good state before ``exc`` (the in-memory snapshot the
     failed solver wrote), remeshed at once and with half the step safety, so that the run takes
-    another numerical path past the place where it failed. The failure is not a result: the
-    run goes on only from a state that was good, and the summary lists every recovery."""
+    another numerical path past the place where it failed. With ``back_further`` (the run
+    failed again where it failed before) it goes back to the older snapshot instead
+    (:attr:`Solver.older_good`, some hundreds of steps earlier), since the last good state may
+    already hold what fails. The failure is not a result: the run goes on only from a state
+    that was good, and the summary lists every recovery."""
     import dataclasses
 
     from biomassfe.solver.checkpoint import restart
@@ -437,7 +448,21 @@ def _recover(exp, solver, exc, failure: Path, comm, remesher, r):
     kwargs = exp.solver_kwargs(failure)
     kwargs["options"] = dataclasses.replace(kwargs["options"],
                                             safety=0.5 * solver.options.safety)
-    new = restart(exc.snapshot, exp.material.model, comm=comm, **kwargs)
+    from biomassfe.solver.checkpoint import save_snapshot
+
+    path, older = exc.snapshot, solver.older_good
+    good = solver.last_good
+    if older is not None and (older.t <= not_before or good is None or older.t >= good.t):
+        older = None  # from the stage before this one or its start (before its release)
+    if back_further and older is not None:
+        path = Path(failure).with_name(Path(failure).stem + "_older.npz")
+        save_snapshot(solver, older, path)
+        older = None
+    new = restart(path, exp.material.model, comm=comm, **kwargs)
+    if path != exc.snapshot and comm.rank == 0:
+        Path(path).unlink(missing_ok=True)
+    if older is not None:
+        new.keep_older(older)  # a further failure may go back there
     # the step is judged against the run's first one at the same safety: halving the safety
     # halves every step, so a cell that was just above the collapse limit is not below it now
     if new.dt0 is not None:

@@ -286,6 +286,8 @@ class Solver:
         self.dt_prev = 0.0
         self.dt0 = None
         self._last_good: Snapshot | None = None
+        # the snapshots since the newest one at least snapshot_every steps old (oldest first)
+        self._snapshots: list[Snapshot] = []
         self._last_progress = time.perf_counter()
         self._wall_clock = 0.0
         self._cell_steps = 0
@@ -384,6 +386,7 @@ class Solver:
         self._theta[:] = np.asarray(dilatation_rate)[self.cell_gid]
         self._internal_force()
         # the last good state is this one, at its own time and step (not the set-up's t = 0)
+        self._snapshots = []
         self._take_snapshot()
 
     # ------------------------------------------------------------------ set-up helpers
@@ -970,8 +973,32 @@ class Solver:
         on a mesh): what a failure writes to ``failure_path``."""
         return self._last_good
 
+    @property
+    def older_good(self) -> Snapshot | None:
+        """A snapshot at least ``SolverOptions.snapshot_every`` steps older than
+        :attr:`last_good` (None until there is one): where a recovery goes back to when the
+        run failed again at the same place, since a remesh takes a new last good state every
+        few dozen steps and a failure that builds up over more is then met again."""
+        hist = self._snapshots
+        if hist and self._last_good is not None and \
+                self._last_good.step - hist[0].step >= max(1, self.options.snapshot_every):
+            return hist[0]
+        return None
+
+    def keep_older(self, snap: Snapshot) -> None:
+        """Keep ``snap`` (a state before this solver's start) as the older snapshot, for a
+        solver that continues a failed one."""
+        self._snapshots.insert(0, snap)
+
     def _take_snapshot(self) -> None:
-        self._last_good = self.snapshot()
+        snap = self.snapshot()
+        hist = self._snapshots
+        hist.append(snap)
+        keep = max(1, self.options.snapshot_every)
+        old = [i for i, h in enumerate(hist) if snap.step - h.step >= keep]
+        if old:  # the newest one old enough, and everything after it
+            del hist[:old[-1]]
+        self._last_good = snap
 
     def _write_failure_state(self) -> str | None:
         path = self.options.failure_path

@@ -316,8 +316,8 @@ def test_a_numerical_failure_is_recovered_from_the_last_good_state(tmp_path, mon
 
     recover, seen = runner._recover, []
 
-    def watched(exp, solver, exc, *args):
-        new = recover(exp, solver, exc, *args)
+    def watched(exp, solver, exc, *args, **kw):
+        new = recover(exp, solver, exc, *args, **kw)
         seen.append((solver.dt0, new.dt0, new.t, new.last_good.t))
         return new
 
@@ -454,3 +454,42 @@ def test_an_arch_spans_the_outlet_and_a_heap_toe_over_its_edge_does_not():
     assert not covered([(0.0, y0 - 0.01)])  # falling below the outlet plane
     # a coarse cell over a narrow outlet: its centroid beyond the middle, its extent over it
     assert covered([(0.4 * W, y0 + 0.01)], size=0.5 * W)
+
+
+def test_a_failure_met_again_goes_back_further(tmp_path, monkeypatch):
+    """A failure that recurs where the run failed before (the last good state is a fresh
+    remesh a few dozen steps back and already holds what fails): the second recovery goes
+    back to the older snapshot, hundreds of steps earlier, instead of the last good state."""
+    from biomassfe.scenarios import runner
+    from biomassfe.solver.explicit import Solver
+
+    original = Solver.advance
+    hit = {"n": 0, "t": None, "steps": 0}
+
+    def failing(self, damping=0.0):
+        if getattr(self, "stage_name", "") == "discharge" and hit["n"] < 2:
+            hit["steps"] += 1
+            if hit["t"] is None and hit["steps"] >= 1500:  # well into the discharge
+                hit["t"] = self.t
+            if hit["t"] is not None and self.t >= hit["t"]:
+                hit["n"] += 1
+                raise self._error("cell 3 inverted (injected)", where=[0.0, 0.1], cause="test")
+        return original(self, damping)
+
+    monkeypatch.setattr(Solver, "advance", failing)
+    seen = []
+    recover = runner._recover
+
+    def watched(exp, solver, exc, *args, **kw):
+        new = recover(exp, solver, exc, *args, **kw)
+        seen.append((solver.last_good.t, new.t, kw.get("back_further")))
+        return new
+
+    monkeypatch.setattr(runner, "_recover", watched)
+    sc = config.load(DEMOS / "pilot_hopper.toml", COARSE + ["run.discharge_time=0.5"])
+    s = run(sc, tmp_path / "r", progress=False, quiet=True)
+    assert s["status"] == "ok" and len(s["recoveries"]) == 2
+    (snap1, t1, again1), (snap2, t2, again2) = seen
+    assert not again1 and t1 == pytest.approx(snap1)  # the first: the last good state
+    assert again2 and t2 < snap2 and t2 < t1  # the second: further back than the first
+    assert abs(s["mass_balance_error"]) < 5e-3
