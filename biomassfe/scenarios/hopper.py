@@ -92,16 +92,13 @@ class HopperDischarge(Experiment):
     """
 
     kind = "hopper"
-    #: the hopper keeps a remesh that corrects the mass by one factor over the sample and no
-    #: densest-state limit. With the ramp's numerics (mass cell by cell, the limit for loose
-    #: charges) every hopper study was rerun (2026-12-24, docs/hopper.md "Numerics"): q_m
-    #: converged better with the mesh (1.9 % against 4.4 %), but the dense charge of the
-    #: packing study (300 kg/m3, below e_d0, so without the limit) failed after three
-    #: recoveries at 2.95 s: the local remap lets a new cell be 10 % denser than the densest
-    #: old one, and over the remeshes of a surging flow cells ratcheted to a void ratio of
-    #: zero with nothing in the model to push them back.
-    remesh_local_mass = False
-    densest_limit = False
+    # The hopper runs with the numerics of every rig (Experiment): remeshes keep the mass cell
+    # by cell and a loose charge's points stop at the densest state. Until 2026-12-24 it kept
+    # one mass factor over the sample and no limit: the dense charge of the packing study
+    # (300 kg/m3, below e_d0, so without the limit) failed at 2.95 s, its cells ratcheted to
+    # a void ratio of zero by the local remap's old cap (10 % over the densest old cell per
+    # remesh). That cap is gone (no new cell denser than the densest old cell:
+    # biomassfe.fem.kernels.transfer._LocalRemap.cap); docs/hopper.md, "Numerics".
 
     def __init__(self, sc: Scenario):
         super().__init__(sc)

@@ -134,9 +134,13 @@ def test_flows_of_a_loose_charge_keep_to_the_densest_state_and_remesh_cell_by_ce
     assert ramp.e0 > ramp.material.model.params.e_d0
     assert ramp.material.model.densest_limit and ramp.remesh_local_mass
     assert shear.remesh_local_mass and shear.material.model.densest_limit
-    # the hopper keeps its numerics (HopperDischarge: the local remap ratcheted a dense
-    # charge to a void ratio of zero)
-    assert not hopper.material.model.densest_limit and not hopper.remesh_local_mass
+    # one set of numerics for every rig: the pilot hopper's loose charge too
+    assert hopper.e0 > hopper.material.model.params.e_d0
+    assert hopper.material.model.densest_limit and hopper.remesh_local_mass
+    dense = experiment(config.load(DEMOS / "pilot_hopper.toml",
+                                   overrides=["hopper.initial_density=300.0"]))
+    assert dense.e0 < dense.material.model.params.e_d0  # below the densest state: no limit
+    assert dense.remesh_local_mass and not dense.material.model.densest_limit
 
 
 def test_pore_air_refuses_a_sped_up_intruder():
