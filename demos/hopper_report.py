@@ -122,13 +122,20 @@ def outlet_width(out, figs):
 
 
 def mesh(out, figs):
-    cases = _ok(_cases(out / "mesh"))
-    if not cases:
-        return None
-    h = [c["_scenario"]["hopper"]["cell_size"] for c in cases]
-    return {"cell_size_m": h, "q_m_kg_s": [c["q_m_kg_s"] for c in cases],
-            "cells": [c["cells"] for c in cases], "wall_s": [c["wall_s"] for c in cases],
-            "q_m_std_kg_s": [c["q_m_std_kg_s"] for c in cases]}
+    """q_m against the cell size over a 3 s window (``mesh``) and over the whole discharge
+    (``mesh_whole``)."""
+    res = {}
+    for name in ("mesh", "mesh_whole"):
+        cases = _ok(_cases(out / name))
+        if not cases:
+            continue
+        h = [c["_scenario"]["hopper"]["cell_size"] for c in cases]
+        res[name] = {"cell_size_m": h, "q_m_kg_s": [c["q_m_kg_s"] for c in cases],
+                     "window_s": [c["q_m_window_s"] for c in cases],
+                     "cells": [c["cells"] for c in cases],
+                     "wall_s": [c["wall_s"] for c in cases],
+                     "q_m_std_kg_s": [c["q_m_std_kg_s"] for c in cases]}
+    return res or None
 
 
 def mohr_coulomb(out, figs):
@@ -229,6 +236,8 @@ def critical_width(out, figs):
         res[name] = {"mu_deg": mu, "w_cr_m": s["w_cr_m"], "tol_m": s["w_cr_tolerance_m"],
                      "w_cr_extrapolated_m": s["w_cr_extrapolated_m"],
                      "w_cr_extrapolated_stderr_m": s["w_cr_extrapolated_stderr_m"],
+                     "widest_arching_m": max(r["width_m"] for r in s["runs"]
+                                             if r["status"] == "ok" and r["arching"]),
                      "runs": len(s["runs"]), "wall_s": s["wall_s"]}
         pts = [(r["width_m"], r["q_m_kg_s"], r["arching"]) for r in s["runs"]
                if r["status"] == "ok"]

@@ -24,6 +24,7 @@ SC = HERE / "scenarios"
 STUDIES = {
     "outlet_width": ("sweep", "sweep_outlet_width.toml"),
     "mesh": ("sweep", "sweep_mesh.toml"),
+    "mesh_whole": ("sweep", "sweep_mesh_whole.toml"),
     "mohr_coulomb": ("sweep", "sweep_mohr_coulomb.toml"),
     "wall_friction": ("sweep", "sweep_wall_friction.toml"),
     "numerics": ("sweep", "sweep_numerics.toml"),
