@@ -442,14 +442,12 @@ def _recover(exp, solver, exc, failure: Path, comm, remesher, r, back_further=Fa
     that was good, and the summary lists every recovery."""
     import dataclasses
 
-    from biomassfe.solver.checkpoint import restart
+    from biomassfe.solver.checkpoint import restart, save_snapshot
     from biomassfe.solver.remesh import remesh
 
     kwargs = exp.solver_kwargs(failure)
     kwargs["options"] = dataclasses.replace(kwargs["options"],
                                             safety=0.5 * solver.options.safety)
-    from biomassfe.solver.checkpoint import save_snapshot
-
     path, older = exc.snapshot, solver.older_good
     good = solver.last_good
     if older is not None and (older.t <= not_before or good is None or older.t >= good.t):

@@ -84,7 +84,7 @@ def _meta(solver, snap) -> dict:
         "time": snap.t, "step": snap.step, "dt": snap.dt, "dt_prev": snap.dt_prev,
         "dt0": solver.dt0, "discharged": snap.discharged, "gravity": solver.gravity.tolist(),
         "wall_states": {w.name: st for w, st in zip(solver.walls, snap.walls, strict=True)},
-        "history": solver.history, "remeshes": solver.remeshes, "dilute": solver.dilute,
+        "history": solver.history, "remeshes": solver.remeshes, "dilute": snap.dilute,
     }
 
 

@@ -206,6 +206,7 @@ class Snapshot:
         dmesh: the distributed mesh the node and cell numbers refer to (a reference: a failure
             while the solver sets up on a new mesh writes the snapshot of the old one).
         patch: the global anti-locking patch of each cell, or None (``volumetric="patch"``).
+        dilute: kg removed as too dilute up to this step.
     """
 
     step: int
@@ -222,6 +223,9 @@ class Snapshot:
     walls: tuple = ()
     dmesh: Any = None
     patch: np.ndarray | None = None
+    #: kg removed as too dilute so far (a restart from an older snapshot must not count what
+    #: was removed after it twice)
+    dilute: float = 0.0
 
 
 class Solver:
@@ -965,7 +969,7 @@ class Solver:
             discharged=self.discharged, cells=self.cells.copy(),
             cell_gid=self.cell_gid.copy(), cell_mass=self.cell_mass.copy(),
             walls=tuple(w.state() for w in self.walls), dmesh=self.dmesh,
-            patch=self.patch_ids(self.cell_gid))
+            patch=self.patch_ids(self.cell_gid), dilute=self.dilute)
 
     @property
     def last_good(self) -> Snapshot | None:

@@ -159,3 +159,26 @@ def test_a_failure_while_setting_up_on_a_new_mesh_writes_the_old_meshes_last_goo
     mesh, arrays, meta = load(path)
     assert meta["step"] == good_step
     assert mesh.n_cells == column.n_cells and mesh.n_points == column.n_points
+
+
+def test_older_snapshots_are_kept_and_restart_with_their_own_bookings(column, tmp_path):
+    """The solver keeps a snapshot at least ``snapshot_every`` steps older than its last good
+    state (for a recovery that has to go back further), and a snapshot written later restarts
+    with what had been removed as dilute by its own step, so nothing removed after it is
+    counted twice."""
+    from biomassfe.solver.checkpoint import save_snapshot
+
+    model = constitutive.get("hypoplastic", "pine-as-ground")
+    opts = SolverOptions(snapshot_every=20)
+    a = Solver(column, model, void_ratio=1.0, stress=-100.0 * np.eye(3), gravity=(0, -9.81),
+               options=opts, **_bodies(column))
+    a.run(Stage(name="first", duration=0.02))
+    old = a.older_good
+    assert old is not None and a.last_good.step - old.step >= 20
+    assert a.last_good.step - old.step < 40  # the newest one that old, not the first
+    booked = a.dilute
+    a.dilute = booked + 0.5  # removed after the snapshot
+    save_snapshot(a, old, tmp_path / "old.npz")
+    b = restart(tmp_path / "old.npz", model, **_bodies(column))
+    assert b.t == pytest.approx(old.t) and b.dilute == pytest.approx(old.dilute)
+    assert b.dilute == pytest.approx(booked)
