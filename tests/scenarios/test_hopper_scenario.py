@@ -220,18 +220,25 @@ def test_sweep_table_and_restart_skips_finished_cases(tmp_path):
         == stamp
 
 
+def _stand_in_rig(arches):
+    """A run of the W_cr search on a stand-in rig: it arches where ``arches(W)``, else flows
+    at q = 100 (W - 0.02) kg/s."""
+
+    def one(sc_data, source, overrides, width, out, tag, comm, decided):
+        arch = bool(arches(width))
+        q = 1e-4 if arch else 100.0 * (width - 0.02)
+        return {"width_m": width, "status": "ok", "q_m_kg_s": q, "arching": arch,
+                "folder": str(out), "role": tag}
+
+    return one
+
+
 def test_wcr_dichotomy_and_extrapolation_logic(tmp_path, monkeypatch):
     """The search itself, on a stand-in rig whose runs arch below 20.5 mm and flow above with
     q = 100 (W - 0.02) kg/s: the dichotomy brackets 20.5 mm within tol, the line gives 20 mm."""
     from biomassfe.scenarios import wcr
 
-    def fake(sc_data, source, overrides, width, out, tag, comm, decided):
-        arch = width < 0.0205
-        q = 1e-4 if arch else 100.0 * (width - 0.02)
-        return {"width_m": width, "status": "ok", "q_m_kg_s": q, "arching": arch,
-                "folder": str(out), "role": tag}
-
-    monkeypatch.setattr(wcr, "_one", fake)
+    monkeypatch.setattr(wcr, "_one", _stand_in_rig(lambda w: w < 0.0205))
     s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w", tol=5e-4)
     assert abs(s["w_cr_m"] - 0.0205) <= 5e-4 + 1e-12
     assert s["w_cr_bounds_m"][0] < 0.0205 < s["w_cr_bounds_m"][1]
@@ -253,13 +260,8 @@ def test_wcr_reports_an_arching_width_above_the_dichotomy(tmp_path, monkeypatch)
     wider than 30.75 mm flowed."""
     from biomassfe.scenarios import wcr
 
-    def fake(sc_data, source, overrides, width, out, tag, comm, decided):
-        arch = width < 0.0205 or 0.029 < width < 0.032
-        q = 1e-4 if arch else 100.0 * (width - 0.02)
-        return {"width_m": width, "status": "ok", "q_m_kg_s": q, "arching": arch,
-                "folder": str(out), "role": tag}
-
-    monkeypatch.setattr(wcr, "_one", fake)
+    monkeypatch.setattr(wcr, "_one",
+                        _stand_in_rig(lambda w: w < 0.0205 or 0.029 < w < 0.032))
     s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w", tol=5e-4)
     assert abs(s["w_cr_m"] - 0.0205) <= 5e-4 + 1e-12
     assert not s["monotonic"]
