@@ -331,9 +331,11 @@ class RunTable:
                                   doc="fraction of the stable time step")
     max_recoveries: int = key(3, kind=int, lo=0, hi=100, lo_open=False, unit="",
                               doc="after a numerical failure (an inverted cell, a diverged "
-                              "update) go back to the last good state, remesh and halve the "
-                              "step safety, at most this many times (0: stop at the first; "
-                              "summary.json lists every recovery)")
+                              "update) go back to the last good state (after a failure met "
+                              "again within 10 ms of the one before: to an older one, some "
+                              "hundreds of steps earlier), remesh and halve the step safety, "
+                              "at most this many times (0: stop at the first; summary.json "
+                              "lists every recovery)")
     remesh_min_angle_deg: float = key(15.0, lo=0.0, hi=40.0, unit="deg", doc="remesh when a "
                                       "cell angle falls below this")
     step_distortion: float = key(0.2, lo=0.0, hi=1.0, hi_open=False, unit="-",

@@ -116,13 +116,17 @@ DP = ["material.model=dp_mu_i", "material.params=pine-dp-mu-i", "ramp.initial_de
 
 
 def test_dp_mu_i_ramp_flow_stops_and_keeps_its_material_together(tmp_path):
-    # DP-mu(I) (Table 5.2) at 29.5 deg: the flow stops with a deposit thinner than the flow, and
-    # the material stays a continuum. Before the tension cut-off and the out-of-contact rule of
-    # constitutive.dp_mu_i, 16.0 of 33.2 kg/m spread past a third of the charging density and
-    # were removed as dilute; now 2.0 (measured; G-B on the same runs: 0.7-3.6)
+    # DP-mu(I) (Table 5.2) at 29.5 deg: the flow stops with a deposit on the ramp thinner than
+    # the flow over it, and the material stays a continuum. Before the tension cut-off and the
+    # out-of-contact rule of constitutive.dp_mu_i, 16.0 of 33.2 kg/m spread past a third of the
+    # charging density and were removed as dilute; now 1.8 (measured; G-B on the same runs:
+    # 0.7-3.6). The thicknesses are compared over the ramp's six layers: at 4 cm cells the
+    # middle's alone is a draw (charges 0.1 % apart: h_std / h_stop = 56/73, 80/58, 69/67 mm;
+    # over the layers 86/51, 84/60, 76/60 mm)
     s = _run(tmp_path, "dp29.5", "inclined_plane.toml", RAMP + DP + ["ramp.angle_deg=29.5"])
     assert s["stop_reason"] == "stopped", s["stop_reason"]
-    assert 0.0 < s["h_stop_m"] < s["h_std_m"]
+    assert s["h_stop_m"] > 0.0
+    assert 0.0 < np.mean(s["h_stop_profile_m"]) < 0.85 * np.mean(s["h_std_profile_m"])
     assert s["dilute_removed_kg_per_m"] < 0.1 * s["charge_kg_per_m"]
     assert abs(s["mass_balance_error"]) < 5e-3
 
