@@ -701,16 +701,16 @@ def _cell_adjacency(cells: np.ndarray):
     """Sparse (n, n) 0/1 matrix of the cells that share an edge."""
     from scipy import sparse
 
+    from .patches import cell_neighbours
+
+    cells = np.asarray(cells)
+    nb = cell_neighbours(cells, int(cells.max()) + 1 if len(cells) else 0)
+    rows = np.repeat(np.arange(len(cells)), 3)
+    cols = nb.ravel()
+    inner = cols >= 0
     n = len(cells)
-    edges = np.sort(cells[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    owner = np.repeat(np.arange(n), 3)
-    key = edges[:, 0].astype(np.int64) * (int(cells.max()) + 1) + edges[:, 1]
-    order = np.argsort(key, kind="stable")
-    key, owner = key[order], owner[order]
-    twin = np.flatnonzero(key[1:] == key[:-1])
-    a, b = owner[twin], owner[twin + 1]
-    rows, cols = np.r_[a, b], np.r_[b, a]
-    return sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    return sparse.csr_matrix((np.ones(int(inner.sum())), (rows[inner], cols[inner])),
+                             shape=(n, n))
 
 
 class _LocalRemap:
