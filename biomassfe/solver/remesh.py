@@ -236,23 +236,21 @@ def _loop_area(xy: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
-def _crossing(a, b, c, d) -> tuple[float, float] | None:
-    """Where segment ab crosses segment cd (parameters along each), or None."""
-    r, q = b - a, d - c
-    den = r[0] * q[1] - r[1] * q[0]
-    if den == 0.0:
-        return None
-    w = c - a
-    s = (w[0] * q[1] - w[1] * q[0]) / den
-    u = (w[0] * r[1] - w[1] * r[0]) / den
-    if 0.0 <= s <= 1.0 and 0.0 <= u <= 1.0:
-        return s, u
-    return None
+#: segments whose directions differ by less than this (the sine of the angle) count as
+#: parallel in :func:`_crossings`
+PARALLEL = 1e-9
 
 
 def _crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray):
     """Pairwise crossing parameters of segments a (rows) and b (columns): (s, u, hit) arrays
-    of shape (len(a), len(b)); hit where both parameters lie in [0, 1]."""
+    of shape (len(a), len(b)); hit where both parameters lie in [0, 1].
+
+    Segments parallel to within :data:`PARALLEL` (the sine of the angle between them) do not
+    cross: two pieces of a boundary that lie on one wall line (the bases of two bodies of
+    material on a ramp, projected onto it by the contact) are collinear to round-off, and
+    their parameters are then 0 / 0 in all but name (a denominator of 1e-20 over numerators
+    of exactly 0 read as a crossing at the segments' starts). Whether such segments touch is
+    a matter of distance, which the callers measure apart."""
     r = (a1 - a0)[:, None, :]
     q = (b1 - b0)[None, :, :]
     w = b0[None, :, :] - a0[:, None, :]
@@ -260,7 +258,9 @@ def _crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray):
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (w[..., 0] * q[..., 1] - w[..., 1] * q[..., 0]) / den
         u = (w[..., 0] * r[..., 1] - w[..., 1] * r[..., 0]) / den
-    hit = (den != 0.0) & (s >= 0.0) & (s <= 1.0) & (u >= 0.0) & (u <= 1.0)
+    scale = np.linalg.norm(r, axis=-1) * np.linalg.norm(q, axis=-1)
+    hit = ((np.abs(den) > PARALLEL * scale) & (s >= 0.0) & (s <= 1.0) & (u >= 0.0)
+           & (u <= 1.0))
     return s, u, hit
 
 
@@ -332,19 +332,15 @@ def _segment_distances_to(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
     return np.linalg.norm(points[:, None, :] - closest, axis=2).min(axis=1)
 
 
-#: a body of material is a crumb :func:`separate_loops` may drop when its area is below this
-#: share of the other's
-CRUMB_SHARE = 0.1
-
-
 def separate_loops(polys: list, tags: list, gap: float) -> tuple[list, list]:
-    """Drop the smaller of two boundary loops that touch or come closer than ``gap`` where it
-    is a void that has reached the boundary (a hole, clockwise: it is filled) or a crumb of
-    material that has come off (under :data:`CRUMB_SHARE` of the other's area: it goes; the
-    remesh's mass correction keeps the total). Of two bodies of material that come close (the
-    deposit on a ramp and what is left in the box) the smaller gives up the vertices that reach
-    into the other or within ``gap`` of it (:func:`_part`): dropping it whole could remove half
-    the material at once. Loops that keep apart are left alone."""
+    """Of two boundary loops that touch or come closer than ``gap``, the smaller goes where it
+    is a void that has reached the boundary (a hole, clockwise: it is filled). Of two bodies of
+    material the smaller gives up the vertices that reach into the other or within ``gap`` of
+    it (:func:`_part`), whatever its size, and goes only when too little of it is left (a
+    crumb of a few vertices; the remesh hands its mass on): the deposit on a ramp and what is
+    left in the box, or the front of a deposit that has come apart from the rest (8 % of the
+    material in one run, dropped whole when bodies under a tenth of the other's area were
+    dropped as crumbs). Loops that keep apart are left alone."""
     polys, tags = list(polys), list(tags)
     changed = True
     while changed and len(polys) > 1:
@@ -357,7 +353,7 @@ def separate_loops(polys: list, tags: list, gap: float) -> tuple[list, list]:
                     continue
                 k, other = (i, j) if areas[i] < areas[j] else (j, i)
                 parted = None
-                if signed[k] > 0 and signed[other] > 0 and areas[k] >= CRUMB_SHARE * areas[other]:
+                if signed[k] > 0 and signed[other] > 0:
                     parted = _part(polys[k], tags[k], np.asarray(polys[other]), gap)
                 if parted is None:
                     del polys[k], tags[k]

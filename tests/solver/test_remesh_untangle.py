@@ -47,9 +47,14 @@ def test_a_loop_touching_another_is_dropped_the_larger_kept():
     assert any(np.array_equal(p, far) for p in polys)
 
 
-def test_two_bodies_that_touch_are_both_kept_the_smaller_parted():
+@pytest.mark.parametrize(("small", "kept"), [((0.995, 0.1, 1.9, 0.9, 18), 0.9),
+                                             ((0.995, 0.4, 1.2, 0.6, 10), 0.75)],
+                         ids=["72 %", "4 %"])
+def test_two_bodies_that_touch_are_both_kept_the_smaller_parted(small, kept):
     """The deposit on a ramp and what is left in the box come within the gap of each other:
-    dropping the smaller would remove 49 % of the material in one remesh."""
+    dropping the smaller would remove 49 % of the material in one remesh. A body far smaller
+    than the other (the front of a deposit that came apart, 8 % of the material) is parted
+    too, not dropped as a crumb."""
     from biomassfe.solver.remesh import _loop_area, _loop_distance, separate_loops
 
     def square(x0, y0, x1, y1, n):  # counter-clockwise, n vertices a side (a mesh's boundary)
@@ -58,15 +63,50 @@ def test_two_bodies_that_touch_are_both_kept_the_smaller_parted():
         return np.vstack([c[k] + s * (c[(k + 1) % 4] - c[k]) for k in range(4)])
 
     a = square(0.0, 0.0, 1.0, 1.0, 20)
-    b = square(0.995, 0.1, 1.9, 0.9, 18)  # a little smaller, 5 mm inside a's right side
+    b = square(*small)  # 5 mm inside a's right side
     gap = 0.02
     polys, tags = separate_loops([b, a], [np.arange(len(b)), np.arange(len(a))], gap=gap)
     assert len(polys) == 2
     assert any(np.array_equal(p, a) for p in polys)
     parted = next(p for p in polys if not np.array_equal(p, a))
     assert _loop_distance(parted, a) >= gap
-    # it gave up a strip of about one boundary segment along the contact, not itself
-    assert 0.9 * _loop_area(b) < _loop_area(parted) < _loop_area(b)
+    # it gave up a strip of one or two boundary segments along the contact, not itself
+    assert kept * _loop_area(b) < _loop_area(parted) < _loop_area(b)
+
+
+def test_two_bodies_on_one_wall_line_are_not_taken_for_touching():
+    """The deposit on a ramp and what is left in the box lie on one line, the ramp's, their
+    base nodes projected onto it by the contact. Two such base segments 0.68 m apart (taken
+    from a run's remesh) are collinear to round-off: their crossing parameters came out as
+    0 / 0 = 0 with a denominator of 3e-20, i.e. a crossing, and the smaller body was stripped
+    of vertices until nothing was left of three quarters of it (20 % of the material in one
+    remesh). Parallel segments do not cross; the bodies are as far apart as they are."""
+    from biomassfe.solver.remesh import _crossings, _loop_distance, separate_loops
+
+    a0, a1 = np.array([0.4235672005557655, -0.2856996842299681]), np.array(
+        [0.43993183016589776, -0.29673776627697407])
+    b0, b1 = np.array([-0.15392753031081116, 0.10382543017116294]), np.array(
+        [-0.13748777856565095, 0.09273667760427723])
+
+    def body(p0, p1, thick):  # a block standing on the segment, counter-clockwise
+        e = (p1 - p0) / np.linalg.norm(p1 - p0)
+        n = np.array([-e[1], e[0]])
+        return np.array([p0, p1, p1 + thick * n, p0 + thick * n])
+
+    assert not _crossings(a0[None], a1[None], b0[None], b1[None])[2].any()
+    a, b = body(a0, a1, 0.01), body(b0, b1, 0.01)
+    assert _loop_distance(a, b) == pytest.approx(0.6768, abs=1e-4)
+    polys, _ = separate_loops([a, b], [np.ones(4, int)] * 2, 0.001)
+    assert len(polys) == 2
+    np.testing.assert_array_equal(polys[0], a)
+    np.testing.assert_array_equal(polys[1], b)
+    # segments that do cross still do, at any angle down to a few degrees
+    for deg in (90.0, 10.0, 2.0):
+        t = np.radians(deg)
+        c1 = 0.5 * np.array([np.cos(t), np.sin(t)])
+        c0 = -c1
+        s, u, hit = _crossings(np.array([[-1.0, 0.0]]), np.array([[1.0, 0.0]]), c0[None], c1[None])
+        assert hit[0, 0] and s[0, 0] == pytest.approx(0.5) and u[0, 0] == pytest.approx(0.5)
 
 
 def test_a_detached_fragment_below_a_cell_goes_as_dilute_not_into_slivers():
