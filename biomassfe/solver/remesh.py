@@ -355,6 +355,12 @@ def separate_loops(polys: list, tags: list, gap: float) -> tuple[list, list]:
                 parted = None
                 if signed[k] > 0 and signed[other] > 0:
                     parted = _part(polys[k], tags[k], np.asarray(polys[other]), gap)
+                    if parted is not None:
+                        # a dropped vertex's new segment can cross the loop (as in clean_loop's
+                        # case), and gmsh refuses a loop that crosses itself
+                        parted = untangle_loop(*parted)
+                        if len(parted[0]) < 3:
+                            parted = None
                 if parted is None:
                     del polys[k], tags[k]
                 else:
