@@ -284,31 +284,56 @@ def _first_self_crossing(xy: np.ndarray, chunk: int = 256):
     return None
 
 
-def untangle_loop(xy: np.ndarray, tags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cut the folds of a closed loop that crosses itself (two parts of a free surface that
-    fell onto each other: the Lagrangian mesh has no self-contact, so they pass through). At
-    each crossing of segments i and j the shorter of the two sub-loops is dropped and the
-    crossing point becomes a vertex; the area given up is the fold's."""
+def untangle_loop(xy: np.ndarray, tags: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The simple loops a closed loop that crosses itself is made of (the Lagrangian mesh has
+    no self-contact, so parts of its boundary that meet pass through each other).
+
+    At each crossing of segments i and j the loop splits in two, the crossing point a vertex
+    of both. A part that lies inside the other is a fold (a free surface that fell onto
+    itself, the material there counted twice) and goes; a part that turns the other way is
+    the lens between two faces that crossed and goes too. Two parts side by side, turning the
+    loop's way, are two bodies: a thin layer whose free surface came down onto the base at a
+    point (a node of the surface held on the ramp by the contact) is pinched into two, and
+    both stay, where keeping only the larger dropped the rest of the layer (43 % of the
+    material in one remesh of a 34 deg ramp). Returns ``[(xy, tags), ...]``: the loop itself
+    when it is simple; an empty list when nothing with area is left.
+    """
     xy, tags = np.asarray(xy, float), np.asarray(tags)
-    for _ in range(len(xy)):
-        if len(xy) < 4:
+    sign = 1.0 if _loop_area(xy) >= 0.0 else -1.0  # outer loops CCW, holes CW
+    out, stack = [], [(xy, tags)]
+    for _ in range(2 * len(xy) + 8):
+        if not stack:
             break
-        hit = _first_self_crossing(xy)
+        xy, tags = stack.pop()
+        hit = _first_self_crossing(xy) if len(xy) >= 4 else None
         if hit is None:
-            break
+            if len(xy) >= 3 and sign * _loop_area(xy) > 0.0:
+                out.append((xy, tags))
+            continue
         i, j, p = hit
         # the loop splits at p into v0..vi p v(j+1).. (segments i and j cut at p) and
-        # p v(i+1)..vj; the larger in area is the material, the other the fold
-        a_xy = np.vstack([xy[: i + 1], p[None, :], xy[j + 1:]])
-        a_t = np.concatenate([tags[: i + 1], tags[j:j + 1], tags[j + 1:]])
-        b_xy = np.vstack([p[None, :], xy[i + 1:j + 1]])
-        b_t = np.concatenate([tags[i:i + 1], tags[i + 1:j], tags[j:j + 1]])
-        if abs(_loop_area(a_xy)) >= abs(_loop_area(b_xy)):
-            keep_xy, keep_t = a_xy, a_t
-        else:
-            keep_xy, keep_t = b_xy, b_t
-        xy, tags = keep_xy, keep_t
-    return xy, tags
+        # p v(i+1)..vj
+        a = (np.vstack([xy[: i + 1], p[None, :], xy[j + 1:]]),
+             np.concatenate([tags[: i + 1], tags[j:j + 1], tags[j + 1:]]))
+        b = (np.vstack([p[None, :], xy[i + 1:j + 1]]),
+             np.concatenate([tags[i:i + 1], tags[i + 1:j], tags[j:j + 1]]))
+        same = [part for part in (a, b) if sign * _loop_area(part[0]) > 0.0]
+        if len(same) == 2:
+            if _mostly_inside(b[0][1:], a[0]):  # the crossing point is on both
+                same = [a]
+            elif _mostly_inside(np.delete(a[0], i + 1, axis=0), b[0]):
+                same = [b]
+        elif not same:  # both turn the other way: keep the larger, as a fold's cut would
+            same = [max((a, b), key=lambda part: abs(_loop_area(part[0])))]
+        stack.extend(same)
+    else:
+        raise RuntimeError("untangle_loop did not finish")  # every split removes a crossing
+    return out
+
+
+def _mostly_inside(points: np.ndarray, loop: np.ndarray) -> bool:
+    """Whether most of ``points`` lie inside the closed ``loop``."""
+    return len(points) > 0 and float(np.mean(meshes.inside_polygon(points, loop))) > 0.5
 
 
 def _loop_distance(a: np.ndarray, b: np.ndarray) -> float:
@@ -358,13 +383,13 @@ def separate_loops(polys: list, tags: list, gap: float) -> tuple[list, list]:
                     if parted is not None:
                         # a dropped vertex's new segment can cross the loop (as in clean_loop's
                         # case), and gmsh refuses a loop that crosses itself
-                        parted = untangle_loop(*parted)
-                        if len(parted[0]) < 3:
-                            parted = None
+                        parted = untangle_loop(*parted) or None
                 if parted is None:
                     del polys[k], tags[k]
                 else:
-                    polys[k], tags[k] = parted
+                    polys[k], tags[k] = parted[0]
+                    polys.extend(part[0] for part in parted[1:])
+                    tags.extend(part[1] for part in parted[1:])
                 changed = True
                 break
             if changed:
@@ -392,13 +417,15 @@ def _mesh_with_retries(old: TriMesh, h: float, refine, simplify_tol: float,
     for attempt, g in enumerate(trial_gaps):
         polys, tags = [], []
         for xy, t in zip(loops.polylines, loops.tags, strict=True):
-            if g > 0:
-                xy, t = untangle_loop(xy, t)
-            cxy, ct = clean_loop(xy, t, g) if g > 0 else (xy, t)
-            if g > 0:  # a dropped vertex's new segment can cross the loop: cut that too
-                cxy, ct = untangle_loop(cxy, ct)
-            polys.append(cxy)
-            tags.append(ct)
+            if g <= 0:
+                polys.append(xy)
+                tags.append(t)
+                continue
+            for uxy, ut in untangle_loop(xy, t):
+                # a dropped vertex's new segment can cross the loop: cut that too
+                for cxy, ct in untangle_loop(*clean_loop(uxy, ut, g)):
+                    polys.append(cxy)
+                    tags.append(ct)
         if g > 0:
             polys, tags = separate_loops(polys, tags, g)
         last = attempt == len(trial_gaps) - 1

@@ -18,7 +18,7 @@ def test_a_fold_of_the_free_surface_is_cut_at_the_crossing():
     tags = np.array([1, 2, 3, 3, 3, 3, 4])
     with np.testing.assert_raises(meshes.GeometryError):
         meshes.mesh_polygon([xy], [tags], 0.2)
-    out, t = untangle_loop(xy, tags)
+    [(out, t)] = untangle_loop(xy, tags)
     # segments 2 ((1,1)-(0.3,1)) and 4 ((0.5,0.8)-(0.7,1.2)) cross at (0.6, 1.0)
     assert any(np.allclose(p, [0.6, 1.0]) for p in out)
     # what is left: the block under the surface (1, 0)-(1, 1)-(0.6, 1)-(0.7, 1.2)-(0, 1.1)
@@ -31,8 +31,38 @@ def test_a_fold_of_the_free_surface_is_cut_at_the_crossing():
 
 def test_a_simple_loop_is_left_alone():
     xy = np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
-    out, t = untangle_loop(xy, np.arange(4))
+    [(out, t)] = untangle_loop(xy, np.arange(4))
     assert np.array_equal(out, xy) and t.tolist() == [0, 1, 2, 3]
+
+
+def test_a_layer_pinched_where_its_surface_meets_the_base_stays_two_bodies():
+    """A thin layer on a ramp whose free surface came down onto the base at one point (a
+    surface node held on the ramp by the contact): the loop touches itself there. It is two
+    bodies side by side, and both stay (keeping the larger alone dropped 43 % of the material
+    in one remesh); a fold, whose part lies inside the rest, still goes."""
+    # base from x = 0 to 1 (tag 1), the right end, the surface back (tag 3) coming down to
+    # the base at x = 0.4, the left end
+    xy = np.array([[0.0, 0.0], [0.2, 0.0], [0.4, 0.0], [0.6, 0.0], [0.8, 0.0], [1.0, 0.0],
+                   [1.0, 0.02], [0.7, 0.02], [0.4, 0.0], [0.1, 0.015], [0.0, 0.015]])
+    tags = np.array([1, 1, 1, 1, 1, 2, 3, 3, 3, 3, 4])
+    parts = untangle_loop(xy, tags)
+    assert len(parts) == 2
+    areas = sorted(_loop_area(p) for p, _ in parts)
+    assert sum(areas) == pytest.approx(_loop_area(xy), rel=1e-12)
+    assert areas[0] == pytest.approx(0.5 * 0.4 * 0.015 + 0.1 * 0.015 * 0.5, rel=1e-9)
+    for p, t in parts:
+        assert len(p) == len(t)
+        assert meshes.mesh_polygon([p], [t], 0.05).n_cells > 0
+    # the same layer's surface dipping 1 mm below the base instead: the lens under the base
+    # turns the other way and goes, the two bodies stay
+    dip = xy.copy()
+    dip[8] = [0.4, -0.001]
+    parts = untangle_loop(dip, tags)
+    assert len(parts) == 2
+    x1, x2 = 0.4 - 0.3 * 0.001 / 0.016, 0.4 + 0.3 * 0.001 / 0.021  # where it crosses y = 0
+    lens = 0.5 * (x2 - x1) * 0.001  # the signed area of the loop counts it negative
+    assert sum(_loop_area(p) for p, _ in parts) == pytest.approx(_loop_area(dip) + lens,
+                                                                 rel=1e-9)
 
 
 def test_a_loop_touching_another_is_dropped_the_larger_kept():
@@ -243,7 +273,7 @@ def test_cutting_thin_features_then_the_crossings_they_make_leaves_a_simple_loop
     cleaned, ctags = clean_loop(xy, tags, 0.4 * h)
     with pytest.raises(meshes.GeometryError, match="meets"):
         _check_simple([cleaned], h)
-    simple, stags = untangle_loop(cleaned, ctags)
+    [(simple, stags)] = untangle_loop(cleaned, ctags)
     _check_simple([simple], h)
     assert len(simple) == len(stags) and len(simple) > 0.8 * len(cleaned)
     assert abs(_loop_area(simple)) == pytest.approx(abs(_loop_area(xy)), rel=0.05)
