@@ -102,11 +102,16 @@ def test_ramp_flow_stops_and_leaves_a_layer_thinner_than_the_flow(ramp_gentle):
 
 
 def test_stopping_thickness_falls_as_the_ramp_steepens(ramp_gentle, tmp_path):
-    # measured: 64 mm at 29.5 deg, 16 mm at 34 deg (4 cm cells; a remesh that kept the mass
-    # by one global factor crashed at 34 deg, a cell compacted to a negative void ratio)
+    # measured over the six layers (Fig. 5.5a's profiles): a mean of 59 mm at 29.5 deg, 16 mm
+    # at 34 deg (4 cm cells). At the middle alone the 34 deg deposit, thinner than a cell, is
+    # a draw: 16 mm, and 0 where the layer came apart there into two bodies (they are kept
+    # since the remesh no longer drops the smaller). A remesh that kept the mass by one global
+    # factor crashed at 34 deg, a cell compacted to a negative void ratio.
     steep = _run(tmp_path, "t34", "inclined_plane.toml", RAMP + ["ramp.angle_deg=34"])
     assert steep["stop_reason"] == "stopped"
-    assert 0.0 < steep["h_stop_m"] < 0.7 * ramp_gentle["h_stop_m"]
+    gentle_mean = np.mean(ramp_gentle["h_stop_profile_m"])
+    steep_mean = np.mean(steep["h_stop_profile_m"])
+    assert 0.0 < steep_mean < 0.5 * gentle_mean
     assert abs(steep["mass_balance_error"]) < 5e-3
 
 
