@@ -450,5 +450,13 @@ class DPMuI(MaterialModel):
         return CONVERGED
 
     def wave_speed(self, state: State) -> np.ndarray:
+        """The P-wave speed at the point's moduli and density. A point out of contact (``e >
+        e_max``) carries no stress and builds it again only once compacted to ``e_max``, so its
+        speed is the one at that density: a cell a remesh left nearly empty (a notch of the
+        boundary it closed holds a thousandth of its neighbour's density) set a step a
+        thousand times below the material's and stopped the run."""
         K, G = self.params.moduli(-trace(state.stress) / 3.0)
-        return p_wave_speed(K, G, self.bulk_density(state))
+        rho = self.bulk_density(state)
+        if self.params.e_max > 0.0:
+            rho = np.maximum(rho, self.params.particle_density / (1.0 + self.params.e_max))
+        return p_wave_speed(K, G, rho)

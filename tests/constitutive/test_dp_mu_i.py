@@ -107,6 +107,21 @@ def test_wave_speed_uses_E_of_p_and_bulk_density():
     assert np.allclose(m.wave_speed(st), ref, rtol=1e-12)
 
 
+def test_a_point_out_of_contact_has_the_wave_speed_of_one_at_e_max():
+    """A cell a remesh left nearly empty (a thousandth of its neighbour's density, e ~ 2000)
+    carries no stress; its speed for the stable step is that of the same point compacted to
+    e_max, where it would stiffen again, not the 30-fold one of its own density."""
+    m = pine()
+    e = np.array([0.9, m.params.e_max, 2000.0])
+    st = m.initial_state(3, np.zeros((3, 3, 3)), e)
+    c = m.wave_speed(st)
+    E, nu = 600.0, 0.4  # E at zero pressure
+    modulus = E * (1 - nu) / ((1 + nu) * (1 - 2 * nu))
+    assert c[0] == pytest.approx(np.sqrt(modulus / (430.0 / 1.9)), rel=1e-12)
+    assert c[2] == pytest.approx(c[1], rel=1e-12)
+    assert c[1] == pytest.approx(np.sqrt(modulus / (430.0 / (1.0 + m.params.e_max))), rel=1e-12)
+
+
 # -- return mapping ---------------------------------------------------------------------------
 @pytest.mark.parametrize("psi", [0.0, 10.0])
 @pytest.mark.parametrize("rate", [1e-3, 1.0, 100.0])
