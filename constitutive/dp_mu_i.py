@@ -453,8 +453,9 @@ class DPMuI(MaterialModel):
         """The P-wave speed at the point's moduli and density. A point out of contact (``e >
         e_max``) carries no stress and builds it again only once compacted to ``e_max``, so its
         speed is the one at that density: a cell a remesh left nearly empty (a notch of the
-        boundary it closed holds a thousandth of its neighbour's density) set a step a
-        thousand times below the material's and stopped the run."""
+        boundary it closed holds a thousandth of its neighbour's density, or less) reached
+        5e5-1.7e6 m/s on a 34 deg ramp, a step 3e4-1e5 times below the first one, and stopped
+        the run."""
         K, G = self.params.moduli(-trace(state.stress) / 3.0)
         rho = self.bulk_density(state)
         if self.params.e_max > 0.0:
