@@ -236,8 +236,10 @@ def critical_width(out, figs):
         res[name] = {"mu_deg": mu, "w_cr_m": s["w_cr_m"], "tol_m": s["w_cr_tolerance_m"],
                      "w_cr_extrapolated_m": s["w_cr_extrapolated_m"],
                      "w_cr_extrapolated_stderr_m": s["w_cr_extrapolated_stderr_m"],
-                     "widest_arching_m": max(r["width_m"] for r in s["runs"]
-                                             if r["status"] == "ok" and r["arching"]),
+                     # searches written before biomassfe wcr recorded it: from their runs
+                     "widest_arching_m": s.get("widest_arching_m") or max(
+                         (r["width_m"] for r in s["runs"] if r["status"] == "ok"
+                          and r["arching"]), default=None),
                      "runs": len(s["runs"]), "wall_s": s["wall_s"]}
         pts = [(r["width_m"], r["q_m_kg_s"], r["arching"]) for r in s["runs"]
                if r["status"] == "ok"]

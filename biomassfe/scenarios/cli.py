@@ -105,9 +105,9 @@ def cut_note(s: dict) -> str | None:
         return None
     area = cut.get("max_area_change")
     size = f"{-100 * area:.0f} % of the material's area" if area is not None else "a part"
-    return (f"a remesh at t = {cut['max_at_s']:.3g} s cut {size} (thin features below a "
-            f"cell) and handed {100 * cut['max_share']:.0f} % of the mass on to the cells "
-            "around")
+    return (f"a remesh at t = {cut['max_at_s']:.3g} s cut {size} (tongues, folds or crumbs "
+            f"its boundary lost) and handed {100 * cut['max_share']:.0f} % of the mass on to "
+            "the cells around")
 
 
 def _print_summary(s: dict, out) -> None:
