@@ -47,8 +47,9 @@ FIELDS = ("stress", "void_ratio", "mu", "inertial_number", "plastic_shear_strain
 N_SAVED = 14
 
 
-def packed(prm) -> np.ndarray:
-    """The constants of the kernel, each computed as the numpy statement computes it."""
+def packed(prm, densest: bool = False) -> np.ndarray:
+    """The constants of the kernel, each computed as the numpy statement computes it
+    (``densest``: :attr:`constitutive.dp_mu_i.DPMuI.densest_limit`)."""
     return np.array([
         prm.E_ref,                               # 0
         prm.p_ref,                               # 1
@@ -70,6 +71,11 @@ def packed(prm) -> np.ndarray:
         float(int(prm.max_iterations)),          # 17
         prm.kappa,                               # 18 tau = kappa |s|
         prm.e_max,                               # 19 out of contact above
+        1.0 if prm.rate_measure == "plastic" else 0.0,  # 20 mu(I) of the return's own rate
+        prm.plastic_rate_factor,                 # 21 gamma_dot_p dt / dlam
+        prm.e_d0 if densest else 0.0,            # 22 densest line (0: none)
+        prm.h_s,                                 # 23
+        prm.n_d,                                 # 24
     ])
 
 
@@ -97,6 +103,10 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
     n_max = int(c[17])
     kappa = c[18]
     e_max = c[19]
+    plastic_rate = c[20] != 0.0
+    rate_per_dlam = c[21] / dt if plastic_rate and dt != 0.0 else 0.0
+    c_u = rate_per_dlam * d * sqrt_rho
+    e_d0, h_s, n_d = c[22], c[23], c[24]
     sqrt2_3 = math.sqrt(2.0 / 3.0)
     sqrt2 = math.sqrt(2.0)
     half_dt = 0.5 * dt
@@ -209,6 +219,9 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
         gd = rate_factor * math.sqrt(a0 * a0 + a1 * a1 + a2 * a2
                                      + 2.0 * (d01 * d01 + d02 * d02 + d12 * d12))
         u = gd * d * sqrt_rho
+        # the rate mu(I) sees: the total one, or the return's own (0 while elastic)
+        u_mu = 0.0 if plastic_rate else u
+        gd_mu = 0.0 if plastic_rate else gd
 
         # trial invariants
         tr3 = (s00 + s11 + s22) / 3.0
@@ -219,7 +232,7 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
         ns = math.sqrt(q00 * q00 + q11 * q11 + q22 * q22 + s01 * s01 + s10 * s10
                        + s02 * s02 + s20 * s20 + s12 * s12 + s21 * s21)
         tau_tr = kappa * ns
-        mu, _ = _friction(p_tr, u, I_0, mu_s, dmu)
+        mu, _ = _friction(p_tr, u_mu, I_0, mu_s, dmu)
         F = tau_tr - mu * p_tr
         scale = tau_tr + mu_s * abs(p_tr) + 1e-300
         it = 0
@@ -232,6 +245,7 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
                 # apex: grains out of contact carry no load
                 unloaded = True
                 p_new = 0.0
+                gd_mu = gd  # all of the shear released: the total rate either way
                 EPS[i] += sqrt2 * ns / (2.0 * G)
             else:
                 # bracketed Newton iteration on dlam (return_map)
@@ -242,7 +256,9 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
                 for k in range(n_max + 1):
                     p = p_tr + a * dl
                     tau = tau_tr - h * dl
-                    mu, p_dmu = _friction(p, u, I_0, mu_s, dmu)
+                    if plastic_rate:
+                        u_mu = c_u * dl
+                    mu, p_dmu = _friction(p, u_mu, I_0, mu_s, dmu)
                     Fk = tau - mu * p
                     if abs(Fk) / scale <= tol:
                         ok = True
@@ -254,6 +270,11 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
                     if Fk < 0.0:
                         hi = dl
                     dF = -h - a * (mu + p_dmu)
+                    if plastic_rate:  # - p dmu/du du/ddlam
+                        v = I_0 * math.sqrt(max(p, 0.0))
+                        w = u_mu + v
+                        if w > 0.0:
+                            dF -= p * dmu * v * c_u / (w * w)
                     step = dl - Fk / dF
                     if step <= lo or step >= hi:
                         step = 0.5 * (lo + hi)
@@ -276,7 +297,10 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
                 s12 = ratio * s12
                 s21 = ratio * s21
                 p_new = p
-                mu, _ = _friction(p, u, I_0, mu_s, dmu)
+                if plastic_rate:
+                    u_mu = c_u * dl
+                    gd_mu = rate_per_dlam * dl
+                mu, _ = _friction(p, u_mu, I_0, mu_s, dmu)
                 EPS[i] += sqrt2_kappa * dl
         # tension cut-off: no principal stress in tension, the deviator scaled at fixed p
         if p_new > 0.0:
@@ -323,6 +347,15 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
             s22 = 0.0
             p_new = 0.0
             mu, _ = _friction(0.0, u, I_0, mu_s, dmu)
+        if e_d0 > 0.0 and e > 0.0:
+            # denser than the densest packing at its pressure: the densest line's pressure
+            p_cur = -(s00 + s11 + s22) / 3.0
+            if e < e_d0 * math.exp(-((3.0 * max(p_cur, 0.0) / h_s) ** n_d)):
+                p_d = h_s / 3.0 * math.log(e_d0 / e) ** (1.0 / n_d)
+                s00 -= p_d - p_cur
+                s11 -= p_d - p_cur
+                s22 -= p_d - p_cur
+                p_new = p_d
         S[i, 0, 0] = s00
         S[i, 0, 1] = s01
         S[i, 0, 2] = s02
@@ -333,7 +366,7 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
         S[i, 2, 1] = s21
         S[i, 2, 2] = s22
         MU[i] = mu
-        inr = gd * d * math.sqrt(rho / p_new) if p_new > 0.0 else 0.0
+        inr = gd_mu * d * math.sqrt(rho / p_new) if p_new > 0.0 else 0.0
         INR[i] = inr
         IT[i] = it
         # x * 0 is NaN exactly where x is not finite (a plain sum could overflow)
@@ -341,7 +374,7 @@ def update_kernel(S, E, MU, INR, EPS, IT, Dm, Wm, dt, c, saved, bad):
              + s20 * 0.0 + s21 * 0.0 + s22 * 0.0)
         if z != z and bad[0] < 0:
             bad[0] = i
-        if not math.isfinite(e) and bad[1] < 0:
+        if not (0.0 < e < math.inf) and bad[1] < 0:  # not finite, or denser than the grains
             bad[1] = i
         if not math.isfinite(mu) and bad[2] < 0:
             bad[2] = i

@@ -149,6 +149,7 @@ from .base import (
 from .linear_elastic import advance_void_ratio, check_kinematics, elastic_trial, p_wave_speed
 
 _MEASURES = ("tau", "q")
+_RATES = ("total", "plastic")
 
 
 class ReturnMappingError(PointError, RuntimeError):
@@ -176,7 +177,13 @@ class DPMuIParameters:
     psi: float = bound(0.0, 90.0, lo_open=False, unit="deg", doc="dilation angle", default=0.0)
     e_max: float = bound(0.0, None, doc="void ratio above which the grains are out of contact "
                          "(no stress)", default=1.06)
+    e_d0: float = bound(0.0, None, lo_open=False, doc="void ratio of the densest packing at "
+                        "zero pressure (0: no densest state)", default=0.50)
+    h_s: float = bound(0.0, None, unit="Pa", doc="granular hardness of the densest "
+                       "compression line", default=187.6e3)
+    n_d: float = bound(0.0, None, doc="exponent of the densest compression line", default=0.30)
     shear_measure: str = "tau"
+    rate_measure: str = "total"
     tol: float = bound(0.0, 1e-6, hi_open=False, doc="relative tolerance of the return",
                        default=1e-12)
     max_iterations: int = bound(0.0, None, doc="Newton iterations allowed per step", default=50)
@@ -189,6 +196,9 @@ class DPMuIParameters:
         if self.shear_measure not in _MEASURES:
             raise ParameterError("shear_measure", self.shear_measure, f"one of {_MEASURES}",
                                  "dp_mu_i")
+        if self.rate_measure not in _RATES:
+            raise ParameterError("rate_measure", self.rate_measure, f"one of {_RATES}",
+                                 "dp_mu_i")
 
     # derived constants -------------------------------------------------------------------
     @property
@@ -200,6 +210,13 @@ class DPMuIParameters:
     def rate_factor(self) -> float:
         """``gamma_dot / |dev D|``: sqrt(2) for "tau", 2/sqrt(3) for "q" (sqrt(2) eps_s_dot)."""
         return math.sqrt(2.0) if self.shear_measure == "tau" else 2.0 / math.sqrt(3.0)
+
+    @property
+    def plastic_rate_factor(self) -> float:
+        """``gamma_dot_p dt / dlam``: the shear rate of ``D_p = (dlam/dt) dG/dsigma`` in the
+        measure of :attr:`rate_factor` (``|dev dG/dsigma| = kappa``): 1 for "tau", sqrt(2)
+        for "q"."""
+        return self.rate_factor * self.kappa
 
     def youngs_modulus(self, p):
         """``E(p) = max(E_min, E_ref (p/p_ref)^m)`` in Pa, ``p`` mean pressure (Pa)."""
@@ -238,12 +255,15 @@ def friction(prm: DPMuIParameters, p, gamma_dot):
     return mu, p_dmu
 
 
-def return_map(prm: DPMuIParameters, p_tr, tau_tr, gamma_dot, K, G, history=None):
+def return_map(prm: DPMuIParameters, p_tr, tau_tr, gamma_dot, K, G, history=None,
+               dt: float | None = None):
     """Implicit return of trial invariants onto ``F = tau - mu(I(p)) p = 0`` (Eq. 5.1-5.2).
 
     All arguments are ``(m,)`` arrays (``K``, ``G`` may be scalars); ``tau_tr = kappa |s_tr|``
     in the chosen shear measure, ``p_tr > 0`` or the return must reach the cone (the apex is
-    decided by the caller). Returns ``(p, tau, dlam, iterations, converged)``. If ``history``
+    decided by the caller). ``rate_measure = "plastic"`` takes the shear rate of the return
+    itself, ``plastic_rate_factor dlam / dt`` (``dt`` required), instead of ``gamma_dot``.
+    Returns ``(p, tau, dlam, iterations, converged)``. If ``history``
     is a list, the relative residual ``|F| / (tau_tr + mu_s |p_tr|)`` of every point is
     appended after each evaluation (iteration 0 is the trial).
     """
@@ -255,6 +275,10 @@ def return_map(prm: DPMuIParameters, p_tr, tau_tr, gamma_dot, K, G, history=None
     G = np.broadcast_to(np.asarray(G, dtype=float), (m,))
     a = K * math.tan(math.radians(prm.psi))  # dp/ddlam
     h = 2.0 * G * prm.kappa**2  # -dtau/ddlam
+    # u = gamma_dot d sqrt(rho_p) of friction(): fixed, or c_u dlam from the plastic rate
+    plastic_rate = prm.rate_measure == "plastic"
+    rate_per_dlam = prm.plastic_rate_factor / dt if plastic_rate and dt else 0.0
+    c_u = rate_per_dlam * prm.d * math.sqrt(prm.particle_density)
     scale = tau_tr + prm.mu_s * np.abs(p_tr) + 1e-300
 
     dlam = np.zeros(m)
@@ -269,7 +293,8 @@ def return_map(prm: DPMuIParameters, p_tr, tau_tr, gamma_dot, K, G, history=None
         dl = dlam[act]
         p = p_tr[act] + a[act] * dl
         tau = tau_tr[act] - h[act] * dl
-        mu, p_dmu = friction(prm, p, gamma_dot[act])
+        gd = rate_per_dlam * dl if plastic_rate else gamma_dot[act]
+        mu, p_dmu = friction(prm, p, gd)
         F = tau - mu * p
         res = np.abs(F) / scale[act]
         res_all[act] = res
@@ -285,6 +310,12 @@ def return_map(prm: DPMuIParameters, p_tr, tau_tr, gamma_dot, K, G, history=None
         lo[act] = np.where(F > 0.0, dl, lo[act])
         hi[act] = np.where(F < 0.0, dl, hi[act])
         dF = -h[act] - a[act] * (mu + p_dmu)
+        if plastic_rate:  # - p dmu/du du/ddlam, dmu/du = (mu_2 - mu_s) v / (u + v)^2
+            pk = p[keep]
+            v = prm.I_0 * np.sqrt(np.maximum(pk, 0.0))
+            w = c_u * dl + v
+            dF = dF - np.where(w > 0.0, pk * (prm.mu_2 - prm.mu_s) * v * c_u
+                               / np.where(w > 0.0, w * w, 1.0), 0.0)
         step = dl - F / dF
         l_, h_ = lo[act], hi[act]
         step = np.where((step <= l_) | (step >= h_), 0.5 * (l_ + h_), step)
@@ -312,11 +343,14 @@ def update_numpy(model: DPMuI, state: State, D, W, dt: float) -> None:
     K, G = prm.moduli(-trace(state.stress) / 3.0)  # Algorithm 1, line 2
     trial = elastic_trial(state.stress, D, W, dt, K - 2.0 * G / 3.0, G)
     gd = model.shear_rate(D)
+    plastic_rate = prm.rate_measure == "plastic"
+    # the rate mu(I) sees: the total one, or the return's own (0 for a point that stays elastic)
+    gd_mu = np.zeros(state.n) if plastic_rate else gd.copy()
     p_tr = -trace(trial) / 3.0
     s = deviator(trial)
     ns = np.sqrt(np.einsum("nij,nij->n", s, s))
     tau_tr = prm.kappa * ns
-    mu, _ = friction(prm, p_tr, gd)
+    mu, _ = friction(prm, p_tr, gd_mu)
     F = tau_tr - mu * p_tr
     plastic = F > prm.tol * (tau_tr + prm.mu_s * np.abs(p_tr) + 1e-300)
     iters = np.zeros(state.n, dtype=np.int64)
@@ -329,7 +363,7 @@ def update_numpy(model: DPMuI, state: State, D, W, dt: float) -> None:
         ia, ic = ip[apex], ip[~apex]
         if ic.size:
             p, tau, dlam, it, ok = return_map(prm, p_tr[ic], tau_tr[ic], gd[ic], K[ic],
-                                              G[ic])
+                                              G[ic], dt=dt)
             if not ok.all():
                 bad = ic[~ok]
                 first = int(bad[0])
@@ -339,12 +373,15 @@ def update_numpy(model: DPMuI, state: State, D, W, dt: float) -> None:
             ratio = tau / tau_tr[ic]
             trial[ic] = -p[:, None, None] * I3 + ratio[:, None, None] * s[ic]
             p_new[ic] = p
-            mu[ic], _ = friction(prm, p, gd[ic])
+            if plastic_rate and dt > 0.0:
+                gd_mu[ic] = prm.plastic_rate_factor * dlam / dt
+            mu[ic], _ = friction(prm, p, gd_mu[ic])
             state.plastic_shear_strain[ic] += math.sqrt(2.0) * prm.kappa * dlam
             iters[ic] = it
         if ia.size:
             trial[ia] = 0.0
             p_new[ia] = 0.0
+            gd_mu[ia] = gd[ia]  # all of the shear released: the total rate either way
             mu[ia], _ = friction(prm, np.zeros(ia.size), gd[ia])
             state.plastic_shear_strain[ia] += math.sqrt(2.0) * ns[ia] / (2.0 * G[ia])
     # no principal stress in tension: scale the deviator at fixed p onto sigma_max = 0
@@ -364,11 +401,26 @@ def update_numpy(model: DPMuI, state: State, D, W, dt: float) -> None:
         trial[loose] = 0.0
         p_new[loose] = 0.0
         mu[loose], _ = friction(prm, np.zeros(int(loose.sum())), gd[loose])
+    # denser than the densest packing at its pressure: the pressure of the densest line
+    if model.densest_limit and prm.e_d0 > 0.0:
+        e = state.void_ratio
+        p_cur = -trace(trial) / 3.0
+        e_d = prm.e_d0 * np.exp(-(3.0 * np.maximum(p_cur, 0.0) / prm.h_s) ** prm.n_d)
+        dense = (e > 0.0) & (e < e_d)
+        if dense.any():
+            p_d = prm.h_s / 3.0 * np.log(prm.e_d0 / e[dense]) ** (1.0 / prm.n_d)
+            trial[dense] -= (p_d - p_cur[dense])[:, None, None] * I3
+            p_new[dense] = p_d
     state.stress = trial
     state.mu = mu
-    state.inertial_number = prm.inertial_number(gd, p_new)
+    state.inertial_number = prm.inertial_number(gd_mu, p_new)
     state.newton_iterations = iters
     check_finite(model.name, state)
+    spent = np.flatnonzero(state.void_ratio <= 0.0)
+    if spent.size:
+        i = int(spent[0])
+        raise UpdateError(f"{model.name}: void ratio {state.void_ratio[i]:.4g} <= 0 (compacted "
+                          f"past the grains' density) at point {i} after update", i)
 
 
 @register("dp_mu_i")
@@ -379,7 +431,21 @@ class DPMuI(MaterialModel):
 
     def __init__(self, params=None, **overrides):
         super().__init__(params, **overrides)
-        self._constants = _kernel.packed(self.params)
+        self._densest = False
+        self._constants = _kernel.packed(self.params, self._densest)
+
+    @property
+    def densest_limit(self) -> bool:
+        """A point denser than the densest packing at its pressure, ``e < e_d(p)``, takes the
+        pressure of the densest line (module docstring). Off by default, as
+        :attr:`constitutive.hypoplastic.Hypoplastic.densest_limit`: flows of a charge looser
+        than ``e_d0`` turn it on (:class:`biomassfe.scenarios.experiment.Experiment`)."""
+        return self._densest
+
+    @densest_limit.setter
+    def densest_limit(self, on: bool) -> None:
+        self._densest = bool(on)
+        self._constants = _kernel.packed(self.params, self._densest)
 
     def state_variables(self):
         # ``newton_iterations`` of the last update is a diagnostic: every update rewrites it
@@ -434,8 +500,10 @@ class DPMuI(MaterialModel):
         else:
             for name, i in zip(_kernel.FIELDS, bad, strict=False):
                 if i >= 0:
-                    error = UpdateError(
-                        f"{self.name}: non-finite {name} at point {i} after update", i)
+                    e = arrays[1][i]
+                    what = (f"void ratio {e:.4g} <= 0 (compacted past the grains' density)"
+                            if name == "void_ratio" and np.isfinite(e) else f"non-finite {name}")
+                    error = UpdateError(f"{self.name}: {what} at point {i} after update", i)
                     break
         if error is not None:
             n = state.n

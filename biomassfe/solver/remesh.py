@@ -126,6 +126,13 @@ def unpinch(mesh: TriMesh) -> TriMesh:
                    params=dict(mesh.params), h=mesh.h, refine=mesh.refine)
 
 
+@dataclass
+class TransferFailed:
+    """Rank 0's word to every rank that the state could not be transferred (its reason)."""
+
+    message: str
+
+
 @dataclass(kw_only=True)
 class RemeshReport:
     """One remesh: when, sizes, and the transfer's mass error before any correction."""
@@ -560,25 +567,34 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
 
         locator = PointLocator(old.points, old.cells)
         old_state = State(**{nm: merged["state:" + nm] for nm in names})
-        moved = transfer_cell_state(
-            old, new, old_state, solver.model.state_variables(),
-            particle_density=float(getattr(solver.model.params, "particle_density", 1.0)),
-            cell_mass=merged["mass"],
-            conservative=("local" if local_mass else "global") if conserve_mass else "none",
-            depth=solver.depth, locator=locator)
-        v_new = transfer_nodal(old, new, {"v": v[used]}, locator=locator)["v"]
-        report = moved.report
-        cells_new = {nm: moved.state.fields[nm] for nm in names}
-        payload = (new, cells_new, v_new, moved.cell_mass, float(report.mass_before),
-                   float(report.mass_after_raw), len(merged["gid"]),
-                   float(report.over_cap), float(report.spread),
-                   float(old.cell_areas().sum()), float(new.cell_areas().sum()))
+        try:
+            moved = transfer_cell_state(
+                old, new, old_state, solver.model.state_variables(),
+                particle_density=float(getattr(solver.model.params, "particle_density", 1.0)),
+                cell_mass=merged["mass"],
+                conservative=("local" if local_mass else "global") if conserve_mass else "none",
+                depth=solver.depth, locator=locator)
+        except ValueError as exc:  # a state no mesh can carry (a cell with no voids)
+            payload = TransferFailed(str(exc))
+        else:
+            v_new = transfer_nodal(old, new, {"v": v[used]}, locator=locator)["v"]
+            report = moved.report
+            cells_new = {nm: moved.state.fields[nm] for nm in names}
+            payload = (new, cells_new, v_new, moved.cell_mass, float(report.mass_before),
+                       float(report.mass_after_raw), len(merged["gid"]),
+                       float(report.over_cap), float(report.spread),
+                       float(old.cell_areas().sum()), float(new.cell_areas().sum()))
     elif comm.rank == 0:
         payload = new
     if comm.size > 1:
         payload = comm.bcast(payload, root=0)
     if isinstance(payload, meshes.GeometryError):
         raise payload
+    if isinstance(payload, TransferFailed):
+        # the state itself is beyond repair: a failure of the run (kept, and recoverable from
+        # the last good state), not a mesh to skip
+        raise solver._error(f"remesh: {payload.message}",
+                            cause="a cell compacted past the grains' density before the remesh")
     (new, cells_new, v_new, mass_new, m_before, m_after, n_before, handed_on, spread,
      area_before, area_after) = payload
     from constitutive import State

@@ -59,12 +59,19 @@ def effective_viscosity(model, state) -> np.ndarray | None:
     number, ``eta = (mu_2 - mu_s) I_0 d sqrt(rho_p p) / (I_0 + I)^2`` (the derivative of
     ``mu(I) p`` with respect to the shear rate), at the points on the yield surface (zero at
     the others, which respond elastically).
+
+    ``dp_mu_i`` with ``rate_measure = "plastic"`` has none: its mu(I) takes the plastic shear
+    rate of the return itself, so the stress over a step follows the strain increment through
+    the elastic trial, with a tangent no stiffer than ``G``, and the elastic limit is the whole
+    limit (``tests/solver/test_incline.py`` runs the Bagnold layer that way).
     """
     own = getattr(model, "viscosity", None)
     if callable(own):
         return np.asarray(own(state), dtype=float)
     if getattr(model, "name", "") == "dp_mu_i":
         prm = model.params
+        if getattr(prm, "rate_measure", "total") == "plastic":
+            return None
         sig = state.stress
         p = np.maximum(-np.trace(sig, axis1=1, axis2=2) / 3.0, 0.0)
         inertial = np.asarray(state.inertial_number, dtype=float)

@@ -39,13 +39,20 @@ def test_table_5_2_values():
     assert (p.mu_s, p.mu_2, p.psi, p.shear_measure) == (0.8156, 1.4826, 0.0, "tau")
     assert p.mu_s == pytest.approx(math.tan(math.radians(39.2)), abs=1e-4)
     assert p.mu_2 == pytest.approx(math.tan(math.radians(56.0)), abs=1e-4)
+    # the shipped set: mu(I) of the total rate (Table 5.1), and the densest compression line
+    # of the hypoplastic pine-as-ground set (Table 2.3: e_d0 = 0.50, h_s = 187.6 kPa, n = 0.30)
+    shipped = constitutive.get("dp_mu_i", "pine-dp-mu-i").params
+    assert shipped.rate_measure == "total"
+    hypo = constitutive.get("hypoplastic", "pine-as-ground").params
+    assert (shipped.e_d0, shipped.h_s, shipped.n_d) == (hypo.e_d0, hypo.h_s, hypo.n)
 
 
 @pytest.mark.parametrize(
     "field, value",
     [("mu_2", 0.5), ("mu_s", 0.0), ("I_0", 0.0), ("d", -1e-3), ("psi", 90.0), ("psi", -1.0),
      ("nu", 0.5), ("E_ref", 0.0), ("E_exponent", 1.5), ("particle_density", 0.0),
-     ("shear_measure", "sigma"), ("max_iterations", 0)],
+     ("shear_measure", "sigma"), ("max_iterations", 0), ("rate_measure", "elastic"),
+     ("e_d0", -0.1), ("h_s", 0.0)],
 )
 def test_invalid_parameters_name_field_value_and_range(field, value):
     with pytest.raises(ParameterError) as err:
@@ -235,6 +242,51 @@ def test_steady_simple_shear_gives_tau_over_p_equal_mu_of_I(shear_rate):
     assert st.inertial_number[0] == pytest.approx(I, rel=1e-12)
 
 
+@pytest.mark.parametrize("shear_rate", RATES)
+def test_plastic_rate_measure_gives_the_same_steady_simple_shear(shear_rate):
+    # rate_measure = "plastic": mu(I) takes the shear rate of the return itself. In steady
+    # shear the stress is constant, the elastic rate is zero and the plastic rate is the total
+    # one, so tau_xy / p = mu(I) of the total rate again (to 1e-6, the transient decays by
+    # 1 + G dt / eta per step); where the cut-off holds tau_xy / p at 1 it holds it there too
+    m = pine(rate_measure="plastic")
+    p_n = 1000.0
+    st = m.initial_state(1, -p_n * I3, 1.0)
+    D, W = simple_shear(shear_rate)
+    dt = 0.02 / shear_rate
+    for _ in range(60):
+        m.update(st, D, W, dt)
+    ref = mu_T7(m.params, shear_rate, p_n)
+    assert st.stress[0, 0, 1] / p_n == pytest.approx(min(ref, 1.0), rel=1e-6)
+    assert st.stress[0, 1, 1] == pytest.approx(-p_n, rel=1e-12)
+    if ref < 1.0:
+        assert st.mu[0] == pytest.approx(ref, rel=1e-6)
+        I = shear_rate * 0.82e-3 * math.sqrt(430.0 / p_n)
+        assert st.inertial_number[0] == pytest.approx(I, rel=1e-6)
+
+
+def test_plastic_rate_measure_starts_from_the_quasi_static_cone():
+    # the first plastic step of a point at rest: the return's own rate sets mu, so a point
+    # that just reaches the cone flows at mu_s and mu rises with its plastic rate, never
+    # above mu(I) of the total rate (the elastic part of the step is not plastic flow)
+    total, plastic = pine(), pine(rate_measure="plastic")
+    p_n = 1000.0
+    rate = 0.3  # mu(I) = 0.92: below the cut-off
+    D, W = simple_shear(rate)
+    a = total.initial_state(1, -p_n * I3, 1.0)
+    b = plastic.initial_state(1, -p_n * I3, 1.0)
+    mus = []
+    for _ in range(80):
+        total.update(a, D, W, 0.02 / rate)
+        plastic.update(b, D, W, 0.02 / rate)
+        if b.plastic_shear_strain[0] > 0:
+            mus.append((b.mu[0], a.mu[0]))
+    mus = np.array(mus)
+    assert len(mus) > 10
+    assert mus[0, 0] < mus[0, 1]
+    assert np.all(np.diff(mus[:, 0]) >= -1e-12) and np.all(mus[:, 0] <= mus[:, 1] * (1 + 1e-12))
+    assert mus[-1, 0] == pytest.approx(mus[-1, 1], rel=1e-6)
+
+
 def test_simple_shear_with_spin_keeps_the_invariant_ratio():
     # with the spin of true simple shear the stress ratio |s|/(sqrt 2 p) = min(mu(I), 1) still
     # holds to 1e-6 (the deviator stays in the plane, where its largest eigenvalue is
@@ -267,6 +319,48 @@ def test_q_measure_is_the_literal_table_5_1_reading():
         m.update(st, D, W, 0.02)
     ref = mu_T7(m.params, math.sqrt(2.0 / 3.0) * rate, p_n)
     assert math.sqrt(3.0) * st.stress[0, 0, 1] / p_n == pytest.approx(ref, rel=1e-6)
+
+
+# -- densest packing -----------------------------------------------------------------------
+def test_a_point_denser_than_the_densest_packing_takes_the_densest_lines_pressure():
+    # compacted from zero stress, a point keeps E(p) until its void ratio passes the densest
+    # one at its pressure, e_d(p) = e_d0 exp(-(3p/h_s)^n); from there its pressure is that of
+    # the densest line, p_d = h_s/3 (ln(e_d0/e))^(1/n), whatever stress it carried before: a
+    # point that loses its pressure at the apex again and again still pushes back on its
+    # neighbours as it is compacted (without the line it would be soft down to e = 0)
+    m = pine()
+    assert not m.densest_limit  # off by default, as the hypoplastic plugin's
+    m.densest_limit = True
+    prm = m.params
+    st = m.initial_state(2, np.zeros((2, 3, 3)), 0.5)
+    D = np.zeros((2, 3, 3))
+    D[:] = -0.025 * I3 / 3.0  # isotropic compression, 2.5 %/s in volume: e 0.50 -> 0.17
+    es, ps = [], []
+    for _ in range(100):
+        m.update(st, D, np.zeros((2, 3, 3)), 0.1)
+        st.stress[1] = 0.0  # the second point loses its pressure every step (detached)
+        es.append(st.void_ratio[0])
+        ps.append(-np.trace(st.stress[0]) / 3)
+    es, ps = np.array(es), np.array(ps)
+    e_d = prm.e_d0 * np.exp(-(3 * ps / prm.h_s) ** prm.n_d)
+    assert np.all(es >= e_d * (1 - 1e-12))  # never denser than the densest state
+    on_line = es <= e_d * (1 + 1e-9)
+    assert on_line.sum() > 50 and not on_line[0]
+    p_d = prm.h_s / 3 * np.log(prm.e_d0 / es[on_line]) ** (1 / prm.n_d)
+    np.testing.assert_allclose(ps[on_line], p_d, rtol=1e-9)
+    # the same compaction without the densest state carries the E(p) pressure only
+    off = pine()
+    st2 = off.initial_state(1, np.zeros((1, 3, 3)), 0.5)
+    for _ in range(100):
+        off.update(st2, D[:1], np.zeros((1, 3, 3)), 0.1)
+    assert st2.void_ratio[0] == pytest.approx(es[-1], rel=1e-12)  # the same kinematics
+    assert -np.trace(st2.stress[0]) / 3 < 0.5 * ps[-1]
+    # the point stripped of its stress every step takes the densest line's pressure again
+    m.update(st, D, np.zeros((2, 3, 3)), 0.1)
+    p2 = -np.trace(st.stress, axis1=1, axis2=2) / 3
+    assert p2[1] == pytest.approx(p2[0], rel=1e-9)
+    assert p2[1] == pytest.approx(prm.h_s / 3 * np.log(prm.e_d0 / st.void_ratio[1])
+                                  ** (1 / prm.n_d), rel=1e-12)
 
 
 # -- cohesionless: no tension, no stress out of contact ---------------------------------------

@@ -70,17 +70,20 @@ def assert_identical(a, b):
         assert a.fields[name].dtype == b.fields[name].dtype, name
 
 
-@pytest.mark.parametrize("psi, measure", [(0.0, "tau"), (10.0, "tau"), (10.0, "q")])
-def test_kernel_gives_the_numpy_state(psi, measure):
+@pytest.mark.parametrize("psi, measure, rate", [(0.0, "tau", "total"), (10.0, "tau", "total"),
+                                                (10.0, "q", "total"), (0.0, "tau", "plastic"),
+                                                (10.0, "q", "plastic")])
+def test_kernel_gives_the_numpy_state(psi, measure, rate):
     rng = np.random.default_rng(7)
     n, dt = 400, 1e-3
-    model = pine(psi=psi, shear_measure=measure)
+    model = pine(psi=psi, shear_measure=measure, rate_measure=rate)
+    model.densest_limit = True
     stress, D, W = random_points(n, rng)
-    # some points looser than e_max = 1.06: out of contact
-    st = model.initial_state(n, stress, rng.uniform(0.6, 1.2, n))
+    # some points looser than e_max = 1.06 (out of contact), some denser than e_d0 = 0.50
+    st = model.initial_state(n, stress, rng.uniform(0.2, 1.2, n))
     ref = st.copy()
     seen = {"elastic": 0, "plastic": 0, "apex": 0, "multi-iteration": 0, "cut-off": 0,
-            "out of contact": 0}
+            "out of contact": 0, "densest": 0}
     for _ in range(5):
         update_numpy(model, ref, D, W, dt)
         model.update(st, D, W, dt)
@@ -96,15 +99,22 @@ def test_kernel_gives_the_numpy_state(psi, measure):
         seen["elastic"] += int(np.sum((it == 0) & ~at_apex))
         seen["cut-off"] += int(np.sum(~at_apex & (np.abs(top) < 1e-9 * size)))
         seen["out of contact"] += int(np.sum(loose))
+        prm = model.params
+        p = -np.trace(ref.stress, axis1=1, axis2=2) / 3.0
+        e = ref.void_ratio
+        p_d = prm.h_s / 3.0 * np.log(prm.e_d0 / np.minimum(e, prm.e_d0)) ** (1.0 / prm.n_d)
+        seen["densest"] += int(np.sum((e < prm.e_d0) & np.isclose(p, p_d, rtol=1e-12)))
         assert np.all(at_apex[loose])
     # every branch of the update was exercised; in the literal "q" reading Table 5.2's cone
     # (q/p <= mu_2 = 1.48 < 1.5) holds no tension, so nothing reaches the cut-off there
-    assert min(seen["elastic"], seen["plastic"], seen["apex"], seen["out of contact"]) >= 50, seen
+    assert min(seen["elastic"], seen["plastic"], seen["apex"], seen["out of contact"],
+               seen["densest"]) >= 50, seen
     if measure == "tau":
         assert seen["cut-off"] >= 50, seen
     else:
         assert seen["cut-off"] == 0, seen
-    if psi > 0.0:
+    if psi > 0.0 or rate == "plastic":
+        # mu moves with dlam, through the pressure (psi > 0) or the return's own shear rate
         assert seen["multi-iteration"] >= 50, seen
     else:
         assert seen["multi-iteration"] == 0, seen  # psi = 0: one Newton step is exact
@@ -161,6 +171,13 @@ def test_non_finite_same_error_and_state_unchanged():
     D[2] = 1e3 * np.eye(3)
     msg = raises_alike(model, st, D, np.zeros_like(D), 1.0, FloatingPointError)
     assert msg == "dp_mu_i: non-finite void_ratio at point 2 after update"
+    # compacted past the grains' density: 1 + e = 2 exp(-0.7) = 0.99
+    st = model.initial_state(3, -1e3 * np.eye(3), 1.0)
+    D = np.zeros((3, 3, 3))
+    D[0] = -0.7 / 3.0 * np.eye(3)
+    msg = raises_alike(model, st, D, np.zeros_like(D), 1.0, FloatingPointError)
+    assert msg == ("dp_mu_i: void ratio -0.006829 <= 0 (compacted past the grains' density) "
+                   "at point 0 after update")
 
 
 def test_state_arrays_of_other_layouts_are_updated_in_place():

@@ -146,6 +146,9 @@ def test_flows_of_a_loose_charge_keep_to_the_densest_state_and_remesh_cell_by_ce
     # one set of numerics for every rig: the pilot hopper's loose charge too
     assert hopper.e0 > hopper.material.model.params.e_d0
     assert hopper.material.model.densest_limit and hopper.remesh_local_mass
+    # and DP-mu(I)'s, with the densest line of the same pine (constitutive.dp_mu_i)
+    dp = experiment(config.load(DEMOS / "inclined_plane.toml", overrides=DP))
+    assert dp.e0 > dp.material.model.params.e_d0 and dp.material.model.densest_limit
     dense = experiment(config.load(DEMOS / "pilot_hopper.toml",
                                    overrides=["hopper.initial_density=300.0"]))
     assert dense.e0 < dense.material.model.params.e_d0  # below the densest state: no limit

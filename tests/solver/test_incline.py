@@ -69,11 +69,12 @@ def bagnold(y, h, rho, prm, theta):
     return scale * (h**1.5 - (h - y) ** 1.5)
 
 
-def test_layer_reaches_the_bagnold_profile():
+@pytest.mark.parametrize("rate_measure", ["total", "plastic"])
+def test_layer_reaches_the_bagnold_profile(rate_measure):
     ny, nx = 40, 2  # the free-surface node is within 8 % at 20 cells, 2.7 % at 40
     width = DEPTH / ny * nx
     model = constitutive.get("dp_mu_i", "pine-dp-mu-i", E_ref=1.82e6, E_min=6.0e4, mu_s=0.38,
-                             mu_2=0.64)
+                             mu_2=0.64, rate_measure=rate_measure)
     prm = model.params
     th = math.radians(THETA)
     e0 = 1.0

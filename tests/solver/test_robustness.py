@@ -161,6 +161,27 @@ def test_a_failure_while_setting_up_on_a_new_mesh_writes_the_old_meshes_last_goo
     assert mesh.n_cells == column.n_cells and mesh.n_points == column.n_points
 
 
+def test_a_state_no_mesh_can_carry_stops_the_run_at_the_remesh(column, tmp_path):
+    # a cell compacted past the grains' density (solid fraction > 1) cannot be handed to a new
+    # mesh: the remesh stops the run with a SolverError (located in time, the last good state
+    # written), which a scenario's recovery can act on, instead of an unhandled ValueError
+    from biomassfe.solver.remesh import remesh
+
+    model = constitutive.get("linear_elastic", "linear-elastic-verification")
+    path = tmp_path / "last_good.npz"
+    s = Solver(column, model, void_ratio=1.0, gravity=(0, -9.81),
+               options=SolverOptions(failure_path=str(path)))
+    s.run(Stage(name="fall", duration=5 * s.dt))
+    s.state.void_ratio[3] = -0.02
+    cells = s.n_cells
+    with pytest.raises(SolverError, match="remesh: void_ratio: .* no voids") as info:
+        remesh(s, 0.01)
+    err = info.value
+    assert err.step == s.step and err.time == s.t and "compacted past" in str(err)
+    assert err.snapshot == str(path) and path.exists()
+    assert s.n_cells == cells  # the solver is left on its mesh
+
+
 def test_older_snapshots_are_kept_and_restart_with_their_own_bookings(column, tmp_path):
     """The solver keeps a snapshot at least ``snapshot_every`` steps older than its last good
     state (for a recovery that has to go back further), and a snapshot written later restarts
