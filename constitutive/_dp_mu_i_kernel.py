@@ -22,7 +22,12 @@ change the constants ``kappa`` and ``rate_factor``):
   with ``cos(3 theta) = (3 sqrt(3)/2) J3 / J2^(3/2)`` (skipped where ``sqrt(2/3) |s| <= p``, its
   upper bound), exceeds ``p > 0``, the deviator is scaled by ``p / lambda_max``, plastic shear
   strain ``+= sqrt(2) |s| (1 - p/lambda_max) / (2G)``;
+* with ``rate_measure = "plastic"`` the trial is tested with ``u = 0`` (``mu_s``) and the
+  iteration takes ``u = c_u dlam``, ``c_u = plastic_rate_factor d sqrt(rho_p) / dt``, with the
+  term ``- p (mu_2 - mu_s) v c_u / (u + v)^2`` in ``dF/ddlam``;
 * ``1 + e <- (1 + e) exp(dt tr D)``; where ``e > e_max`` the stress is 0, ``mu = mu(p = 0)``;
+* with the densest limit, where ``0 < e < e_d0 exp(-(3p/h_s)^n_d)``, ``p_d - p`` is added to the
+  pressure, ``p_d = h_s/3 (ln(e_d0/e))^(1/n_d)``; a void ratio not in ``(0, inf)`` is flagged;
 * ``mu`` stored at the final pressure, ``inertial_number = gamma_dot d sqrt(rho_p/p)`` (0 where
   ``p <= 0``), ``newton_iterations`` (0 for elastic and apex points).
 

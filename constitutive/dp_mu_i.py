@@ -104,6 +104,35 @@ has no contractancy). The pine set takes ``e_max = e_c0 = 1.06`` (209 kg/m3), th
 void ratio at vanishing pressure of the hypoplastic set of the same pine (Table 2.3), the
 density of steady shear flow where the pressure goes to zero.
 
+Densest packing (``e_d0, h_s, n_d``; :attr:`DPMuI.densest_limit`). DP-mu(I)'s stress depends
+on the pressure alone, not on the density, so nothing in it resists compaction: a point that
+loses its pressure (at the apex, out of contact) is compacted again from zero stress, where
+E(p) is softest. At the no-slip base of the chapter 5 ramp, where a thin layer is sheared at
+near-zero pressure, points went down to a void ratio of 0.1 at 50 Pa and then past the grains'
+density (solid fraction 1.02), which stopped the 34 deg runs at a remesh. With the limit on, a
+point denser than the densest packing at its pressure, ``e < e_d(p) = e_d0 exp(-(3p/h_s)^n_d)``,
+takes the pressure of the densest line at its void ratio, ``p_d = h_s/3 (ln(e_d0/e))^(1/n_d)``
+(added to its stress isotropically, which keeps it inside the cone and the cut-off), as
+:attr:`constitutive.hypoplastic.Hypoplastic.densest_limit` does for the same failure. The pine
+set takes the densest line of the hypoplastic pine-as-ground set (Table 2.3: e_d0 = 0.50,
+h_s = 187.6 kPa, n = 0.30), the set its E(p) was derived from. The limit is off by default (a
+lab specimen may be packed denser than the fitted e_d0); flows of a charge looser than ``e_d0``
+turn it on (:class:`biomassfe.scenarios.experiment.Experiment`). A void ratio that still
+reaches 0 raises :class:`~constitutive.base.UpdateError` naming the point.
+
+Shear rate of mu(I) (``rate_measure``). Table 5.1 defines ``gamma_dot`` as the total deviatoric
+rate (``"total"``, the default). An explicit step must then also resolve the viscous diffusion
+of the rate-dependent stress (:func:`biomassfe.solver.stability.effective_viscosity`), whose
+tangent viscosity is largest at ``I -> 0``: on the 34 deg ramp a static cell at 0.2 Pa held the
+step at 1.7e-6 s for thousands of steps, 90 times below its elastic limit. ``"plastic"`` takes
+the shear rate of the return itself, ``gamma_dot_p = plastic_rate_factor dlam / dt`` (as
+Dunatunga & Kamrin 2015 do), in the same bracketed Newton iteration (``F(dlam) = tau_tr - 2 G
+kappa^2 dlam - mu(I(p, gamma_dot_p(dlam))) p`` still decreases strictly in ``dlam``; the trial
+is plastic where ``tau_tr > mu_s p_tr``). In steady flow the elastic rate vanishes and both
+give the same stress (tested in simple shear and on the Bagnold layer); in a transient the
+plastic rate lags the total one, and the stress over a step follows the strain increment
+through the elastic trial, so the elastic step limit is the whole limit.
+
 State variables: ``mu`` (mobilised friction coefficient ``mu(I)`` of the last step),
 ``inertial_number``, ``plastic_shear_strain`` (accumulated ``sqrt(2) |dev d eps_p|``, the
 engineering plastic shear strain in simple shear) and ``newton_iterations`` of the last step.
@@ -458,7 +487,8 @@ class DPMuI(MaterialModel):
                 "newton_iterations": np.zeros(n, dtype=np.int64)}
 
     def yield_function(self, stress, D) -> np.ndarray:
-        """``F = tau - mu(I) p`` in Pa for the stress and the rate of deformation ``D``."""
+        """``F = tau - mu(I) p`` in Pa for the stress and the rate of deformation ``D`` (with
+        ``rate_measure = "plastic"``, the plastic rate of deformation)."""
         prm = self.params
         stress = np.asarray(stress, dtype=float)
         s = deviator(stress)
