@@ -643,6 +643,7 @@ class Solver:
             status = -2.0
         if opts.dt is not None:
             dt_local, self._dt_cell = float(opts.dt), -1
+            self._dt_nu = 0.0
         else:
             b1, b2 = opts.bulk_viscosity
             eta = (effective_viscosity(self.model, self.state) if opts.viscous_step
@@ -653,11 +654,15 @@ class Solver:
                     nu = np.where(self.volume > 0, eta * self.volume / self.cell_mass, 0.0)
             dt_local, self._dt_cell = stable_time_step(self.altitude, self._wave, self._theta,
                                                        b1, b2, nu)
+            # the controlling cell's kinematic viscosity, to name the limit if the step collapses
+            self._dt_nu = float(nu[self._dt_cell]) if nu is not None and self._dt_cell >= 0 \
+                else 0.0
             dt_local *= opts.safety
             if opts.distortion is not None and self.n_cells:
                 t_def, e_def = _kin.distortion_time(self.v, self.cells, self.altitude)
                 if opts.distortion * t_def < dt_local:
                     dt_local, self._dt_cell = opts.distortion * t_def, int(e_def)
+                    self._dt_nu = 0.0
             if self._darcy is not None and self.n_cells:
                 # the pore air's drag is explicit in the step: stable while the step is below
                 # the relaxation time rho_b k / mu_a of every cell (pore_air module)
@@ -665,6 +670,7 @@ class Solver:
                 e_air = int(np.argmin(t_air))
                 if opts.safety * t_air[e_air] < dt_local:
                     dt_local, self._dt_cell = opts.safety * float(t_air[e_air]), e_air
+                    self._dt_nu = 0.0
         value = status if status < 0 else dt_local
         if self.comm.size > 1:
             value = self.dmesh.allreduce(value, "min")
@@ -679,13 +685,22 @@ class Solver:
             where = None
             if e >= 0 and dt_local * (1 - 1e-12) <= value:
                 where = self.centroid[e].tolist()
+            nu_e = self._dt_nu if where else 0.0
+            alt = self.altitude[e] if where else 0.0
+            viscous = where and nu_e > 0.0 and nu_e / alt > self._wave[e]
+            if viscous:
+                cause = (f"the viscous limit of the rate-dependent material in a small cell "
+                         f"(altitude {alt:.3g} m, kinematic viscosity {nu_e:.3g} m^2/s against "
+                         f"a wave speed of {self._wave[e]:.3g} m/s; dp_mu_i with rate_measure = "
+                         f"'plastic' has no such limit)")
+            elif where:
+                cause = (f"a cell being crushed or flattened (altitude {alt:.3g} m, wave speed "
+                         f"{self._wave[e]:.3g} m/s)")
+            else:
+                cause = "a cell elsewhere being crushed or a wave speed running away"
             raise self._error(
                 f"the stable time step collapsed to {value:.3g} s ({value / self.dt0:.2g} of the "
-                f"first step)", where=where,
-                cause=("a cell being crushed or flattened (altitude "
-                       f"{self.altitude[e]:.3g} m, wave speed {self._wave[e]:.3g} m/s)"
-                       if where else "a cell elsewhere being crushed or a wave speed running "
-                       "away"))
+                f"first step)", where=where, cause=cause)
         return float(value)
 
     def _fail_geometry(self, status: float) -> None:

@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 import constitutive
-from biomassfe.solver import Fix, Solver, SolverOptions, Stage
+from biomassfe.solver import Fix, Solver, SolverError, SolverOptions, Stage
 from meshes import TriMesh
 from meshes import tags as T
 
@@ -69,27 +69,34 @@ def bagnold(y, h, rho, prm, theta):
     return scale * (h**1.5 - (h - y) ** 1.5)
 
 
-@pytest.mark.parametrize("rate_measure", ["total", "plastic"])
-def test_layer_reaches_the_bagnold_profile(rate_measure):
-    ny, nx = 40, 2  # the free-surface node is within 8 % at 20 cells, 2.7 % at 40
+def layer(rate_measure, ny=40, nx=2, **options):
+    """The periodic glass-bead layer on its rough base, held by a gate (see module)."""
     width = DEPTH / ny * nx
     model = constitutive.get("dp_mu_i", "pine-dp-mu-i", E_ref=1.82e6, E_min=6.0e4, mu_s=0.38,
                              mu_2=0.64, rate_measure=rate_measure)
-    prm = model.params
     th = math.radians(THETA)
     e0 = 1.0
-    rho = prm.particle_density / (1.0 + e0)
+    rho = model.params.particle_density / (1.0 + e0)
 
     def isotropic(c):
         s = np.zeros((len(c), 3, 3))
         s[:, 0, 0] = s[:, 1, 1] = s[:, 2, 2] = -rho * G * math.cos(th) * (DEPTH - c[:, 1])
         return s
 
-    s = Solver(periodic_strip(width, DEPTH, nx, ny), model, void_ratio=e0, stress=isotropic,
-               gravity=(G * math.sin(th), -G * math.cos(th)),
-               fixes=[Fix(tags=("base",), x=0.0, y=0.0, name="rough base"),
-                      Fix(where=lambda x: np.ones(len(x), dtype=bool), x=0.0, name="gate")],
-               options=SolverOptions(periodic=width, ale_fixed=(True, False)))
+    return Solver(periodic_strip(width, DEPTH, nx, ny), model, void_ratio=e0, stress=isotropic,
+                  gravity=(G * math.sin(th), -G * math.cos(th)),
+                  fixes=[Fix(tags=("base",), x=0.0, y=0.0, name="rough base"),
+                         Fix(where=lambda x: np.ones(len(x), dtype=bool), x=0.0, name="gate")],
+                  options=SolverOptions(periodic=width, ale_fixed=(True, False), **options))
+
+
+@pytest.mark.parametrize("rate_measure", ["total", "plastic"])
+def test_layer_reaches_the_bagnold_profile(rate_measure):
+    # the free-surface node is within 8 % at 20 cells, 2.7 % at 40; with mu(I) of the plastic
+    # rate the same profile needs no viscous step limit (14,416 steps here against 31,011)
+    s = layer(rate_measure)
+    prm = s.model.params
+    th = math.radians(THETA)
     s.run(Stage(name="settle", duration=0.05, damping=0.7))
     column = np.flatnonzero(np.isclose(s.x0[:, 0], 0.0))
     column = column[np.argsort(s.x0[column, 1])]
@@ -104,3 +111,18 @@ def test_layer_reaches_the_bagnold_profile(rate_measure):
     earlier = surface[np.searchsorted(surface[:, 0], s.t - 0.01), 1]
     assert v[-1] == pytest.approx(earlier, rel=0.005)
     assert np.abs(v - expected).max() < 0.05 * expected[-1]
+
+
+def test_a_step_held_down_by_the_viscous_limit_is_named_as_such():
+    # Table 5.1's mu(I) of the total rate: as the layer starts to flow the viscous limit of
+    # its bottom cells takes the step below 0.7 of the first one, and the failure says that
+    # this is the limit, not a crushed cell; mu(I) of the plastic rate has no such limit and
+    # keeps the elastic step
+    s = layer("total", dt_collapse=0.7)
+    s.run(Stage(name="settle", duration=0.05, damping=0.7))
+    with pytest.raises(SolverError, match="the viscous limit of the rate-dependent material"):
+        s.run(Stage(name="flow", duration=0.05, release=("gate",)))
+    p = layer("plastic", dt_collapse=0.7)
+    p.run(Stage(name="settle", duration=0.05, damping=0.7))
+    p.run(Stage(name="flow", duration=0.05, release=("gate",)))
+    assert p.dt > 0.99 * p.dt0
