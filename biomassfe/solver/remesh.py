@@ -126,6 +126,10 @@ def unpinch(mesh: TriMesh) -> TriMesh:
                    params=dict(mesh.params), h=mesh.h, refine=mesh.refine)
 
 
+#: the state variable whose solid fraction the transfer keeps below 1
+VOID_RATIO = "void_ratio"
+
+
 @dataclass
 class TransferFailed:
     """Rank 0's word to every rank that the state could not be transferred (its reason)."""
@@ -574,8 +578,16 @@ def remesh(solver, h: float | None = None, refine=None, simplify_tol: float = 0.
                 cell_mass=merged["mass"],
                 conservative=("local" if local_mass else "global") if conserve_mass else "none",
                 depth=solver.depth, locator=locator)
-        except ValueError as exc:  # a state no mesh can carry (a cell with no voids)
-            payload = TransferFailed(str(exc))
+        except ValueError as exc:  # a cell with no voids
+            phi_max = float(np.max(1.0 / (1.0 + merged[f"state:{VOID_RATIO}"]))) \
+                if f"state:{VOID_RATIO}" in merged else 0.0
+            if phi_max >= 1.0:  # the old state itself: no mesh can carry it
+                payload = TransferFailed(str(exc))
+            else:  # this mesh lost too much of the material's area to hold its mass
+                a_old, a_new = float(old.cell_areas().sum()), float(new.cell_areas().sum())
+                payload = meshes.GeometryError(
+                    "remesh", f"a mesh with {a_new / a_old:.1%} of the material's area",
+                    f"one that holds its mass below the densest old cell ({exc})")
         else:
             v_new = transfer_nodal(old, new, {"v": v[used]}, locator=locator)["v"]
             report = moved.report

@@ -182,6 +182,23 @@ def test_a_state_no_mesh_can_carry_stops_the_run_at_the_remesh(column, tmp_path)
     assert s.n_cells == cells  # the solver is left on its mesh
 
 
+def test_a_new_mesh_too_small_for_the_mass_is_a_remesh_to_skip(column, monkeypatch):
+    # the old state is sound (solid fraction 0.67) but the new mesh holds half its area: the
+    # mass would need a solid fraction of 1.33. That mesh is refused as a GeometryError (a
+    # Remesher with on_failure="skip" keeps the old mesh and tries again later), not a
+    # failure of the run
+    import biomassfe.solver.remesh as rm
+
+    model = constitutive.get("linear_elastic", "linear-elastic-verification")
+    s = Solver(column, model, void_ratio=0.5, gravity=(0, -9.81))
+    half = meshes.column(0.1, 0.05, 0.01)
+    monkeypatch.setattr(rm, "_mesh_with_retries", lambda *a, **k: half)
+    cells = s.n_cells
+    with pytest.raises(meshes.GeometryError, match="50.0% of the material's area"):
+        rm.remesh(s, 0.01)
+    assert s.n_cells == cells
+
+
 def test_older_snapshots_are_kept_and_restart_with_their_own_bookings(column, tmp_path):
     """The solver keeps a snapshot at least ``snapshot_every`` steps older than its last good
     state (for a recovery that has to go back further), and a snapshot written later restarts
