@@ -87,7 +87,9 @@ def left_out(cs) -> list[str]:
     out = []
     for c in cs:
         if not c["ok"]:
-            out.append(f"{c['row']['case']}: failed ({c['row'].get('error', '')[:90]})")
+            status = c["row"].get("status", "failed")
+            why = c["row"].get("error", "")[:90]
+            out.append(f"{c['row']['case']}: {status}" + (f" ({why})" if why else ""))
         elif not c["stopped"]:
             out.append(f"{c['row']['case']}: not stopped by the end of the run")
     return out
@@ -223,14 +225,24 @@ def fig_i0(cs, path: Path) -> None:
 
     fig = Figure(figsize=(11.0, 4.2), dpi=110)
     ax, bx = fig.add_subplot(121), fig.add_subplot(122)
-    for i0 in sorted({c["I_0"] for c in cs if c["I_0"] is not None}):
-        sub = [c for c in cs if c["I_0"] == i0 and c["stopped"]]
-        sub.sort(key=lambda c: c["theta"])
+    for k, i0 in enumerate(sorted({c["I_0"] for c in cs if c["I_0"] is not None})):
+        # every angle of the study; one that did not stop is a gap in the line, not bridged
+        sub = sorted((c for c in cs if c["I_0"] == i0), key=lambda c: c["theta"])
         th = [c["theta"] for c in sub]
-        ax.plot(th, [1e3 * (_value(c, "h_stop_m") or 0.0) for c in sub], "o-",
-                label=f"I_0 = {i0:g}")
-        bx.plot(th, [_value(c, "v_top_m_s") for c in sub], "o-", label=f"I_0 = {i0:g} (top)")
-        bx.plot(th, [_value(c, "v_runout_m_s") for c in sub], "x:",
+
+        def values(key, scale=1.0, sub=sub):
+            out = []
+            for c in sub:
+                v = _value(c, key) if c["stopped"] else None
+                out.append(np.nan if v is None else scale * v)
+            return out
+
+        colour = f"C{k}"
+        hs = [0.0 if (c["stopped"] and _value(c, "h_stop_m") is None) else v
+              for c, v in zip(sub, values("h_stop_m", 1e3), strict=True)]
+        ax.plot(th, hs, "o-", color=colour, label=f"I_0 = {i0:g}")
+        bx.plot(th, values("v_top_m_s"), "o-", color=colour, label=f"I_0 = {i0:g} (top)")
+        bx.plot(th, values("v_runout_m_s"), "x:", color=colour,
                 label=f"I_0 = {i0:g} (run-out)")
     ax.set_xlabel("ramp angle theta [deg]")
     ax.set_ylabel(f"h_stop at x = {MIDDLE} m [mm]")
