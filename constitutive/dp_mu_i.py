@@ -125,13 +125,13 @@ rate (``"total"``, the default). An explicit step must then also resolve the vis
 of the rate-dependent stress (:func:`biomassfe.solver.stability.effective_viscosity`), whose
 tangent viscosity is largest at ``I -> 0``: on the 34 deg ramp a small cell near zero pressure
 held the step at 1.7e-6 s for thousands of steps, 90 times below its elastic limit.
-``"plastic"`` takes the shear rate of the return itself,
-``gamma_dot_p = plastic_rate_factor dlam / dt`` (as Dunatunga & Kamrin 2015 do), in the same bracketed Newton iteration (``F(dlam) = tau_tr - 2 G
-kappa^2 dlam - mu(I(p, gamma_dot_p(dlam))) p`` still decreases strictly in ``dlam``; the trial
-is plastic where ``tau_tr > mu_s p_tr``). In steady flow the elastic rate vanishes and both
-give the same stress (tested in simple shear and on the Bagnold layer); in a transient the
-plastic rate lags the total one, and the stress over a step follows the strain increment
-through the elastic trial, so the elastic step limit is the whole limit.
+``"plastic"`` takes the shear rate of the return itself, ``gamma_dot_p = plastic_rate_factor
+dlam / dt`` (as Dunatunga & Kamrin 2015 do), in the same bracketed Newton iteration (``F(dlam) =
+tau_tr - 2 G kappa^2 dlam - mu(I(p, gamma_dot_p(dlam))) p`` still decreases strictly in
+``dlam``; the trial is plastic where ``tau_tr > mu_s p_tr``). In steady flow the elastic rate
+vanishes and both give the same stress (tested in simple shear and on the Bagnold layer); in a
+transient the plastic rate lags the total one, and the stress over a step follows the strain
+increment through the elastic trial, so the elastic step limit is the whole limit.
 
 State variables: ``mu`` (mobilised friction coefficient ``mu(I)`` of the last step),
 ``inertial_number``, ``plastic_shear_strain`` (accumulated ``sqrt(2) |dev d eps_p|``, the
