@@ -129,6 +129,8 @@ def hopper(
         Target element size [m] (15 mm in the thesis' CEL model, sec. 3.2.3).
     refine_outlet : float
         Element size at the outlet as a fraction of ``h``, in (0, 1]; 1 switches it off.
+        The refinement is attached to the outlet line in space (the mesh's ``refine``, the
+        remesher's default), so it holds through the discharge.
     refine_radius : float, optional
         Distance from the outlet [m] over which the size grows back to ``h``; default
         ``max(2 W, 5 h)``.
@@ -256,10 +258,12 @@ def hopper(
     if rho is not None:
         params["bulk_density"] = rho
         params["fill_mass"] = rho * axial * area_full
+    # the outlet line in space, not the outlet's facets: those belong to the material that
+    # leaves first, and a remesh after the gate opened would no longer refine the outlet
     refine = (
         ()
         if r_out == 1.0
-        else (Refinement(size=r_out * h, radius=radius, tags=(T.FACET_TAGS["outlet"],)),)
+        else (Refinement.along((x_out, y0), (w / 2, y0), r_out * h, radius),)
     )
     return mesh_polygon(
         [np.array(verts, dtype=float)],

@@ -49,6 +49,22 @@ class Refinement:
     tags: tuple[int, ...] = ()
     points: tuple[tuple[float, float], ...] = ()
 
+    @classmethod
+    def along(cls, p0, p1, size: float, radius: float) -> Refinement:
+        """A refinement attracted by the straight segment ``p0``-``p1`` in space, sampled by
+        points half a ``size`` apart (the distance to the samples is within ``size / 4`` of
+        the distance to the segment).
+
+        Unlike ``tags``, which name facets of the material, the segment stays where it is
+        while the material moves: a remesh after the outlet's material has flowed away
+        still refines the outlet.
+        """
+        a, b = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
+        n = max(1, math.ceil(2.0 * float(np.hypot(*(b - a))) / float(size)))
+        pts = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+        return cls(size=float(size), radius=float(radius),
+                   points=tuple((float(x), float(y)) for x, y in pts))
+
 
 class Wall(NamedTuple):
     """A straight rigid-wall segment, ordered with the material on its left.

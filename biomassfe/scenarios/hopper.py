@@ -131,6 +131,13 @@ class HopperDischarge(Experiment):
         self.y_bin = p["bin_bottom"]
         self.fill_height = p["fill_height"]
         self.y_sink = min(self.y_outlet, self.y_start) - SINK_CELLS * h_out
+        if g.opening == "slide" and g.outlet_refinement < 1.0:
+            # refine where the plates will open to, not the closed tip the mesh starts from
+            # (the mesh is made again with it: the same boundary, the cells graded to it)
+            x0 = 0.0 if g.half else -0.5 * self.W
+            self.mesh = meshes.remesh(self.mesh, refine=(meshes.Refinement.along(
+                (x0, self.y_outlet), (0.5 * self.W, self.y_outlet), h_out,
+                max(2.0 * self.W, 5.0 * g.cell_size)),))
         self.charge_kg = self.factor * self.rho0 * g.axial_length * p["area"]
         self.reference = self.reference_rate()
         self.samples = Samples()

@@ -54,6 +54,48 @@ _GEOMETRY_KEYS = {"inclination_deg": "angle_deg", "ramp_length": "ramp_length",
                   "h": "cell_size", "refine_gate": "gate_refinement"}
 
 
+#: omega is the surface's tangent "close to the end of the ramp" (sec. 5.3.4): fitted over
+#: this share of the ramp's length at the deposit's downhill end (the last of the intervals
+#: between the six layers)
+END_SPAN = 1.0 / (LAYERS - 1)
+
+
+def deposit_surface_angle(s: np.ndarray, n: np.ndarray, angle_deg: float, length: float,
+                          cell: float, span: float | None) -> float | None:
+    """Angle from the horizontal (deg) of a deposit's free surface on a ramp.
+
+    ``s``, ``n``: the material's nodes in ramp coordinates (along the ramp from the gate's
+    foot, and normal to it). The surface is the upper envelope of the nodes in bins one
+    ``cell`` wide over the ramp (the thickness measure of the layers, whatever the facets
+    are tagged: the material's facets keep their tags as they move, and after a flow the
+    box's back wall's and the free surface's may lie anywhere); a bin holds deposit where
+    the material in it is at least a quarter of a cell thick (the top of thinner remnants
+    is the shape of single cells, not of a surface). Fitted by least squares to the
+    deposit's bins over its last ``span`` [m] (``None``: its downhill half); ``None`` where
+    fewer than three bins, or fewer than half the bins there, hold deposit (scattered lumps
+    on a ramp that ran nearly clear have no surface).
+    """
+    on = (s >= 0.0) & (s <= length)
+    if on.sum() < 3:
+        return None
+    nb = max(1, int(math.ceil(length / cell)))
+    k = np.minimum((s[on] / length * nb).astype(np.int64), nb - 1)
+    top = np.full(nb, -np.inf)
+    np.maximum.at(top, k, n[on])
+    centre = (np.arange(nb) + 0.5) * length / nb
+    full = top >= 0.25 * cell
+    if full.sum() < 3:
+        return None
+    s_end = centre[full].max()
+    lo = 0.5 * s_end if span is None else s_end - span
+    window = (centre >= lo) & (centre <= s_end)
+    sel = full & window
+    if sel.sum() < max(3, 0.5 * window.sum()):
+        return None
+    slope = np.polyfit(centre[sel], top[sel], 1)[0]  # dn/ds: negative where it thins
+    return float(angle_deg - math.degrees(math.atan(slope)))
+
+
 @dataclass(kw_only=True)
 class RampSamples(Recorder):
     """The recorder's rows (times from the opening of the gate)."""
@@ -323,7 +365,9 @@ class RampFlow(Experiment):
         out["h_std_over_h_stop"] = (None if h_std is None or h_stop is None
                                     or out["h_stop_m"] <= 0 else
                                     out["h_std_m"] / out["h_stop_m"])
-        out["omega_deg"] = self.surface_angle(solver) if stop_reason == "stopped" else None
+        omega, omega_half = (self.surface_angles(solver) if stop_reason == "stopped"
+                             else (None, None))
+        out["omega_deg"], out["omega_downhill_half_deg"] = omega, omega_half
         out["flow_kind"] = self.flow_kind(h_std, v_std, h_stop, stop_reason)
         out.update({"charge_kg_per_m": self._m0, "left_ramp_kg_per_m": float(a["m_off"][-1]),
                     "initial_void_ratio": self.e0, "initial_density_kg_m3": self.rho0,
@@ -346,28 +390,20 @@ class RampFlow(Experiment):
             return "plane"
         return "attenuating"
 
-    def surface_angle(self, solver) -> float | None:
-        """Angle from the horizontal of the deposit's free surface over the downhill half of
-        the deposit on the ramp (deg; sec. 5.3.4's omega, close to the angle of repose)."""
-        tm = solver.dmesh.trimesh
-        x = solver.dmesh.gather_nodes(solver.x)
+    def surface_angles(self, solver) -> tuple[float | None, float | None]:
+        """The deposit's surface angle from the horizontal (deg) close to the end of the
+        ramp (sec. 5.3.4's omega) and over the downhill half of the deposit; collective,
+        the values on rank 0 (:func:`deposit_surface_angle`)."""
+        s_, n_, _, _ = self._ramp_coordinates(solver)
+        parts = solver.comm.gather((s_, n_), root=0)
         if solver.comm.rank != 0:
-            return None
-        free = tm.names.get("free_surface")
-        if free is None:
-            return None
-        nodes = np.unique(tm.facets[tm.facet_tags == free])
-        pts = x[nodes]
-        s_ = pts @ self.tangent
-        on = (s_ > 0.0) & (s_ < self.L)
-        if on.sum() < 3:
-            return None
-        s_end = s_[on].max()
-        sel = on & (s_ >= 0.5 * s_end)
-        if sel.sum() < 3:
-            return None
-        slope = np.polyfit(pts[sel, 0], pts[sel, 1], 1)[0]
-        return float(math.degrees(math.atan(abs(slope))))
+            return None, None
+        s_all = np.concatenate([p[0] for p in parts])
+        n_all = np.concatenate([p[1] for p in parts])
+        cell = self.g.cell_size
+        th = self.g.angle_deg
+        return (deposit_surface_angle(s_all, n_all, th, self.L, cell, END_SPAN * self.L),
+                deposit_surface_angle(s_all, n_all, th, self.L, cell, None))
 
     # ------------------------------------------------------------------ reporting
     history_columns = {"t": "t_s", "front": "front_m", "v_max": "v_max_m_s",
