@@ -43,6 +43,8 @@ STUDIES = {
     "wcr_36": ("wcr", "arching_hopper.toml", ["hopper.half_angle_deg=36.0"]),
     "wcr_24.4_h20": ("wcr", "arching_hopper.toml", ["hopper.cell_size=0.02"]),
     "wcr_24.4_h10": ("wcr", "arching_hopper.toml", ["hopper.cell_size=0.01"]),
+    # the outlet's cells halved (7.5 mm), the rest of the mesh the thesis's
+    "wcr_24.4_out7.5": ("wcr", "arching_hopper.toml", ["hopper.outlet_refinement=0.5"]),
     # the air in the pores (biomassfe.solver.pore_air), left out of the thesis's models
     "outlet_width_air": ("sweep", "sweep_outlet_width_air.toml"),
     "mesh_air": ("sweep", "sweep_mesh_air.toml"),

@@ -24,6 +24,12 @@ and draws, beside what the thesis states (its plotted points are not published a
 * ``ramp_34_ensemble.png``: the 34 deg case at each gate opening run with the charge 0.1 %
   apart (``sweep_inclined_plane_34_ensemble*.toml``): every draw's h_stop and h_std at the
   middle, their mean and spread, both models.
+* ``ramp_omega.png``: the deposit's surface angle omega against the ramp's angle (Fig. 5.6d),
+  every stopped case of the grids and ensembles, beside the thesis's ~44 deg (the pine's
+  angle of repose, sec. 5.3.4). Runs whose summary predates the measure of the deposit's
+  surface (``omega_downhill_half_deg`` absent) are measured again, with the same function,
+  on their last checkpoint, where that checkpoint's deposit is the final one (its thickness
+  at the six layers within a quarter of a cell of the summary's h_stop).
 
 A case that failed or did not stop is left out of a figure and listed; nothing is filled in.
 The numbers go to stdout as JSON.
@@ -67,7 +73,7 @@ def cases(folder: Path) -> list[dict]:
             cell = ramp.get("cell_size")
             # the angle is a grid key of the grids, a fixed one of the ensembles
             theta = row.get("ramp.angle_deg") or ramp.get("angle_deg")
-            out.append({"row": row, "summary": summary,
+            out.append({"row": row, "summary": summary, "folder": folder / "cases" / row["case"],
                         "theta": float(theta),
                         "h0": _float(row.get("ramp.gate_opening_m")),
                         "I_0": _float(row.get("material.I_0")),
@@ -149,6 +155,66 @@ def profiles(cs):
             a = np.array(rows, dtype=float)
             out[th] = (x, a.mean(0), a.min(0), a.max(0))
     return out
+
+
+#: the pine's angle of repose, which the thesis's omega equals (sec. 5.3.4, 6.3.3)
+THESIS_OMEGA = 44.0
+
+
+def omega(c) -> tuple[float | None, str]:
+    """omega of a stopped case [deg] close to the ramp's end, and where it came from."""
+    s = c["summary"]
+    if not c["stopped"] or c["row"].get("stop_reason") != "stopped":
+        return None, "not stopped"
+    if "omega_downhill_half_deg" in s:
+        return s.get("omega_deg"), "summary"
+    from biomassfe.scenarios.ramp import END_SPAN, deposit_surface_angle
+
+    folder = c["folder"]
+    ck = folder / "checkpoint.npz"
+    if not ck.is_file() or not s.get("h_stop_profile_m"):
+        return None, "no checkpoint"
+    with np.load(ck, allow_pickle=True) as z:
+        meta = json.loads(str(z["meta"]))
+        pts = z["points"][np.unique(z["cells"])]
+    p = meta["params"]
+    ss = pts @ np.array([p["tangent_x"], p["tangent_y"]])
+    nn = pts @ np.array([p["normal_x"], p["normal_y"]])
+    cell, L = c["cell_size"], p["ramp_length"]
+    # the checkpoint is the last one written (up to run.checkpoint_every before the end):
+    # use it only where its deposit is the final one
+    layers = np.linspace(0.0, L, len(s["h_stop_profile_m"]))
+    thick = [max(0.0, nn[np.abs(ss - x) <= 0.5 * cell].max(initial=0.0)) for x in layers]
+    if np.max(np.abs(np.array(thick) - np.array(s["h_stop_profile_m"]))) > 0.25 * cell:
+        return None, "checkpoint before the deposit came to rest"
+    return deposit_surface_angle(ss, nn, c["theta"], L, cell, END_SPAN * L), "checkpoint"
+
+
+def fig_omega(groups: dict, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.6), dpi=110)
+    ax = fig.add_subplot(111)
+    styles = {"G-B hypoplastic": ("^", "tab:blue"), "DP-mu(I)": ("o", "tab:orange")}
+    for name, pts in groups.items():
+        if not pts:
+            continue
+        marker, colour = styles.get(name, ("s", "k"))
+        th, om = np.array(pts).T
+        jitter = 0.25 if name == "DP-mu(I)" else -0.25
+        ax.plot(th + jitter, om, marker, color=colour, mfc="none", label=name)
+    ax.axhline(THESIS_OMEGA, color="k", lw=1.0, label="thesis: ~44 deg at every angle")
+    lim = np.array([28.0, 41.0])
+    ax.plot(lim, lim, ":", color="0.5", lw=0.8, label="omega = theta (the ramp's own angle)")
+    ax.set_xlim(*lim)
+    ax.set_ylim(lim[0] - 2.0, THESIS_OMEGA + 2.0)
+    ax.set_xlabel("ramp angle theta [deg]")
+    ax.set_ylabel("omega [deg]")
+    ax.set_title("surface angle after stopping, close to the ramp's end\n(thesis Fig. 5.6d; "
+                 "each point one run)", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
 
 
 def fig_h_stop(models: dict, path: Path) -> None:
@@ -323,6 +389,10 @@ def main(argv=None) -> int:
     ap.add_argument("--i0", type=Path, default=Path("runs/ramp_dp_i0"))
     ap.add_argument("--ensemble-gb", type=Path, default=Path("runs/ramp_34_ensemble"))
     ap.add_argument("--ensemble-dp", type=Path, default=Path("runs/ramp_34_ensemble_dp"))
+    ap.add_argument("--omega-gb", type=Path, nargs="*", default=[],
+                    help="more G-B sweep folders for the omega figure (reruns of grid cases "
+                    "with omega in their summary take the place of the grid's)")
+    ap.add_argument("--omega-dp", type=Path, nargs="*", default=[])
     ap.add_argument("--out", type=Path, default=Path("docs/img"))
     args = ap.parse_args(argv)
     models = {name: cases(folder) for name, folder in
@@ -358,6 +428,31 @@ def main(argv=None) -> int:
         numbers["ensemble_34deg"] = {k: ensemble(v) for k, v in ens_cases.items()}
         numbers["left_out"].update({f"ensemble {k}": left_out(v) for k, v in ens_cases.items()})
         fig_ensemble(numbers["ensemble_34deg"], args.out / "ramp_34_ensemble.png")
+    groups, source = {}, {}
+    more = {"G-B hypoplastic": args.omega_gb, "DP-mu(I)": args.omega_dp}
+    for name in ("G-B hypoplastic", "DP-mu(I)"):
+        best = {}
+        extra = [c for folder in more[name] for c in cases(folder)]
+        for c in models.get(name, []) + ens_cases.get(name, []) + extra:
+            om, why = omega(c)
+            # one point per run: the same case rerun (the same angle, gate and charge) is
+            # the same run (a run is deterministic); its summary's omega is the final state's
+            rho = c["summary"].get("initial_density_kg_m3")
+            key = (c["theta"], c["h0"], None if rho is None else round(rho, 6))
+            if om is None:
+                source[why] = source.get(why, 0) + 1
+                continue
+            if key not in best or why == "summary":
+                best[key] = (c["theta"], om, why)
+        for _, _, why in best.values():
+            source[why] = source.get(why, 0) + 1
+        groups[name] = [(t, o) for t, o, _ in best.values()]
+    if any(groups.values()):
+        numbers["omega_deg"] = {
+            k: {f"{th:g}": [round(o, 1) for t, o in v if t == th]
+                for th in sorted({t for t, _ in v})} for k, v in groups.items()}
+        numbers["omega_from"] = source
+        fig_omega(groups, args.out / "ramp_omega.png")
     print(json.dumps(numbers, indent=1))
     return 0
 

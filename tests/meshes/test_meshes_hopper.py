@@ -114,6 +114,50 @@ def test_outlet_refinement_makes_edges_smaller():
     assert not plain.refine and fine.refine
 
 
+def test_outlet_refinement_outlives_the_outlet_facets():
+    """The refinement is the outlet line in space: once the gate has opened, the outlet's
+    facets are free surface (the material that carried them has left), and a remesh still
+    refines the outlet; a refinement by the outlet's tag no longer would."""
+    from meshes import Refinement, remesh
+
+    def outlet_edges(m):
+        e = m.edges()
+        mid = 0.5 * (m.points[e[:, 0]] + m.points[e[:, 1]])
+        near = np.hypot(mid[:, 0], mid[:, 1] - m.params["outlet_height"]) < 0.04
+        return np.median(np.linalg.norm(m.points[e[near, 1]] - m.points[e[near, 0]], axis=1))
+
+    m = hopper(30.0, 0.06, h=0.03, refine_outlet=0.4, refine_radius=0.15, half=True)
+    (r,) = m.refine
+    assert not r.tags
+    pts = np.array(r.points)
+    y0 = m.params["outlet_height"]
+    np.testing.assert_allclose(pts[:, 1], y0)
+    assert pts[:, 0].min() == 0.0 and pts[:, 0].max() == pytest.approx(0.03)
+    assert np.diff(np.sort(pts[:, 0])).max() <= 0.5 * r.size + 1e-12
+    # a mesh of the same hopper whose boundary no longer carries the fine outlet nodes (a
+    # remesh keeps every boundary vertex), after the gate opened: the outlet's facets are
+    # free surface now, as the solver's remesh makes them
+    later = hopper(30.0, 0.06, h=0.03, refine_outlet=1.0, half=True)
+    later.facet_tags[later.facet_tags == later.names["outlet"]] = later.names["free_surface"]
+    again = remesh(later, refine=m.refine)
+    by_tag = remesh(later, refine=(Refinement(r.size, r.radius, tags=(m.names["outlet"],)),))
+    assert outlet_edges(again) < 0.6 * 0.03
+    assert outlet_edges(by_tag) > 0.8 * 0.03
+    assert outlet_edges(again) < 0.7 * outlet_edges(by_tag)
+
+
+def test_refinement_along_a_segment():
+    from meshes import Refinement
+
+    r = Refinement.along((0.0, 0.0), (0.3, 0.4), 0.02, 0.1)
+    pts = np.array(r.points)
+    assert (r.size, r.radius, r.tags) == (0.02, 0.1, ())
+    np.testing.assert_allclose(pts[[0, -1]], [[0.0, 0.0], [0.3, 0.4]])
+    np.testing.assert_allclose(np.cross(pts, [0.3, 0.4]), 0.0, atol=1e-15)  # on the line
+    gaps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    assert gaps.max() <= 0.01 + 1e-12 and len(pts) == 51
+
+
 def test_walls_for_the_solver():
     mu, w = 30.0, 0.06
     m = hopper(mu, w, wall_length=0.6, h=H)

@@ -495,3 +495,25 @@ def test_a_failure_met_again_goes_back_further(tmp_path, monkeypatch):
     assert not again1 and t1 == pytest.approx(snap1)  # the first: the last good state
     assert again2 and t2 < snap2 and t2 < t1  # the second: further back than the first
     assert abs(s["mass_balance_error"]) < 5e-3
+
+
+def test_a_sliding_opening_refines_the_outlet_it_opens_to():
+    """The arching hopper's plates slide open from a closed tip: the mesh is refined along
+    the final outlet line (in space, so it holds through the discharge), not at the tip."""
+    from biomassfe.scenarios.hopper import HopperDischarge
+
+    sc = config.load(DEMOS / "arching_hopper.toml", ["hopper.outlet_width=0.03"])
+    exp = HopperDischarge(sc)
+    (r,) = exp.mesh.refine
+    pts = np.array(r.points)
+    assert not r.tags and r.size == pytest.approx(exp.h_out)
+    np.testing.assert_allclose(pts[:, 1], exp.y_outlet)
+    assert pts[:, 0].min() == 0.0 and pts[:, 0].max() == pytest.approx(0.015)
+    m = exp.mesh
+    cent = m.points[m.cells].mean(axis=1)
+    area = 0.5 * np.abs(np.cross(m.points[m.cells[:, 1]] - m.points[m.cells[:, 0]],
+                                 m.points[m.cells[:, 2]] - m.points[m.cells[:, 0]]))
+    size = np.sqrt(4.0 * area / np.sqrt(3.0))
+    near = np.hypot(cent[:, 0], cent[:, 1] - exp.y_outlet) < 0.02
+    far = cent[:, 1] > exp.y_outlet + 0.3
+    assert np.median(size[near]) < 0.7 * np.median(size[far])

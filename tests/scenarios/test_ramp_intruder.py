@@ -96,6 +96,10 @@ def test_ramp_flow_stops_and_leaves_a_layer_thinner_than_the_flow(ramp_gentle):
     assert s["froude"] == pytest.approx(s["v_top_m_s"] / np.sqrt(9.81 * s["h_std_m"]))
     assert s["flow_kind"] in ("attenuating", "plane")
     assert len(s["h_stop_profile_m"]) == 6
+    # the deposit thins down the ramp, so its surface is steeper than the ramp (omega, sec.
+    # 5.3.4), and no steeper than the model's peak friction lets a slope stand
+    for key in ("omega_deg", "omega_downhill_half_deg"):
+        assert 29.5 < s[key] < 50.0, (key, s[key])
     assert abs(s["mass_balance_error"]) < 5e-3
     text = "\n".join(experiment_class(s["kind"]).summary_lines(s))
     assert f"h_stop {1e3 * s['h_stop_m']:.0f} mm" in text
@@ -163,3 +167,36 @@ def test_pore_air_refuses_a_sped_up_intruder():
     slow = experiment(config.load(DEMOS / "intruder.toml", [
         "material.pore_air=true", f"intruder.intruder_speed={0.01 / 60.0!r}"]))
     assert slow.pore_air is not None
+
+
+def test_surface_angle_of_a_deposit_from_its_nodes():
+    """omega (sec. 5.3.4) from the deposit's upper envelope: a layer thinning at dh/ds = -k
+    on a ramp at theta has a surface at theta + atan(k) from the horizontal; close to the
+    ramp's end the fit sees only the last fifth of the deposit; remnants have no surface."""
+    import math
+
+    from biomassfe.scenarios.ramp import END_SPAN, deposit_surface_angle
+
+    L, cell, th = 1.22, 0.02, 30.0
+
+    def nodes(thick):
+        s = np.repeat(np.arange(0.0, L + 1e-9, cell / 2), 5)
+        n = np.tile(np.linspace(0.0, 1.0, 5), len(s) // 5) * thick(s)
+        return s, n
+
+    s, n = nodes(lambda s: 0.10 - 0.06 * s)
+    want = th + math.degrees(math.atan(0.06))
+    for span in (END_SPAN * L, None):
+        assert deposit_surface_angle(s, n, th, L, cell, span) == pytest.approx(want, abs=0.05)
+    # the same layer falling off faster over its last 0.2 m
+    s, n = nodes(lambda s: np.where(s < 1.0, 0.10 - 0.06 * s, 0.04 - 0.15 * (s - 1.0)))
+    end = deposit_surface_angle(s, n, th, L, cell, END_SPAN * L)
+    half = deposit_surface_angle(s, n, th, L, cell, None)
+    assert th + math.degrees(math.atan(0.06)) + 1.0 < end < th + math.degrees(math.atan(0.15))
+    assert half < end
+    # a bare ramp, and a few lumps on one that ran nearly clear
+    assert deposit_surface_angle(s, 0.0 * n, th, L, cell, None) is None
+    s, n = nodes(lambda s: np.where((np.abs(s - 0.3) < 0.03) | (np.abs(s - 1.1) < 0.02),
+                                    0.03, 0.001))
+    assert deposit_surface_angle(s, n, th, L, cell, END_SPAN * L) is None
+    assert deposit_surface_angle(s, n, th, L, cell, None) is None
