@@ -18,6 +18,11 @@ standard error), ``widest_arching_m`` and ``monotonic`` (near its threshold a di
 chaotic: a width above the dichotomy's W_cr may arch too, found by the extrapolation runs or
 the bracket; every run wider than ``widest_arching_m`` flowed, the bound a design wants) and
 every run made (width, rate, verdict, folder); every run folder is kept under ``DIR/runs/``.
+
+This continuum of cohesionless grains has no length of its own to set the span of an arch:
+its W_cr follows the cell size at the outlet (about one cell across; ``docs/hopper.md``,
+section 4). The summary gives that size (``outlet_cell_m``) and W_cr in cells of it; compare
+W_cr only between searches on the same mesh.
 """
 
 from __future__ import annotations
@@ -182,7 +187,10 @@ def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
     if not monotonic:
         say(f"[wcr] not monotonic: W = {1e3 * widest:.2f} mm arched, above the dichotomy's "
             f"W_cr; every run wider than that flowed")
+    say(f"[wcr] W_cr = {w_cr / h_out:.2f} outlet cells of {1e3 * h_out:.2f} mm: it follows the "
+        f"mesh at the outlet (no length of the material sets it; docs/hopper.md, section 4)")
     summary = {"w_cr_m": w_cr, "w_cr_tolerance_m": 0.5 * (hi - lo), "w_cr_bounds_m": [lo, hi],
+               "outlet_cell_m": h_out, "w_cr_in_outlet_cells": w_cr / h_out,
                "widest_arching_m": widest, "monotonic": monotonic,
                "w_cr_extrapolated_m": w_ext, "w_cr_extrapolated_stderr_m": w_err,
                "extrapolation_note": note,

@@ -107,15 +107,17 @@ def test_air_drawn_into_the_loosening_outlet_slows_the_discharge(widths, tmp_pat
 
 
 def test_narrow_outlet_arches_and_wide_one_flows(tmp_path):
-    # the shipped chapter 3 scenario (mu = 24.4 deg, plates slid open), reduced
-    narrow = _run(tmp_path, "narrow", ["hopper.fill_mass=none", "hopper.outlet_width=0.012",
-                                       "run.discharge_time=3.0", "run.arching_window=0.5"],
+    # the shipped chapter 3 scenario (mu = 24.4 deg, plates slid open), reduced: 30 mm cells
+    # with 15 mm ones at the outlet (W_cr follows the outlet's cells: docs/hopper.md, sec. 4)
+    fine = ["hopper.fill_mass=none", "hopper.outlet_refinement=0.5"]
+    narrow = _run(tmp_path, "narrow", fine + ["hopper.outlet_width=0.008",
+                                              "run.discharge_time=3.0", "run.arching_window=0.5"],
                   scenario="arching_hopper.toml")
     assert narrow["arching"] and narrow["stop_reason"] == "arching"
     assert narrow["q_m_kg_s"] < 0.1 * narrow["arching_reference_kg_s"]
     assert abs(narrow["mass_balance_error"]) < 5e-3
-    wide = _run(tmp_path, "wide", ["hopper.fill_mass=none", "hopper.outlet_width=0.08",
-                                   "run.discharge_time=0.8"], scenario="arching_hopper.toml")
+    wide = _run(tmp_path, "wide", fine + ["hopper.outlet_width=0.08", "run.discharge_time=0.8"],
+                scenario="arching_hopper.toml")
     assert not wide["arching"] and wide["q_m_kg_s"] > 0.5 * wide["arching_reference_kg_s"]
 
 
@@ -244,6 +246,9 @@ def test_wcr_dichotomy_and_extrapolation_logic(tmp_path, monkeypatch):
     assert s["w_cr_bounds_m"][0] < 0.0205 < s["w_cr_bounds_m"][1]
     assert s["w_cr_extrapolated_m"] == pytest.approx(0.02, abs=1e-9)
     assert json.loads((tmp_path / "w" / "summary.json").read_text())["runs"]
+    # the thesis's mesh: 15 mm cells at the outlet too; W_cr is given in them as well
+    assert s["outlet_cell_m"] == pytest.approx(0.015)
+    assert s["w_cr_in_outlet_cells"] == pytest.approx(s["w_cr_m"] / 0.015)
     # a first guess that flows: the bracket is widened down to an arching width
     s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w2", tol=5e-4,
                            low=0.03, high=0.05)
@@ -262,7 +267,9 @@ def test_wcr_reports_an_arching_width_above_the_dichotomy(tmp_path, monkeypatch)
 
     monkeypatch.setattr(wcr, "_one",
                         _stand_in_rig(lambda w: w < 0.0205 or 0.029 < w < 0.032))
-    s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w", tol=5e-4)
+    # (the default bracket starts at two outlet cells, 30 mm, inside the second band)
+    s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w", tol=5e-4,
+                           low=0.015)
     assert abs(s["w_cr_m"] - 0.0205) <= 5e-4 + 1e-12
     assert not s["monotonic"]
     assert s["widest_arching_m"] == pytest.approx(1.5 * s["w_cr_m"], rel=1e-12)
@@ -502,7 +509,8 @@ def test_a_sliding_opening_refines_the_outlet_it_opens_to():
     the final outlet line (in space, so it holds through the discharge), not at the tip."""
     from biomassfe.scenarios.hopper import HopperDischarge
 
-    sc = config.load(DEMOS / "arching_hopper.toml", ["hopper.outlet_width=0.03"])
+    sc = config.load(DEMOS / "arching_hopper.toml", ["hopper.outlet_width=0.03",
+                                                  "hopper.outlet_refinement=0.5"])
     exp = HopperDischarge(sc)
     (r,) = exp.mesh.refine
     pts = np.array(r.points)
