@@ -205,7 +205,9 @@ class HopperTable:
     cell_size: float = key(0.015, lo=0.0, hi=0.2, unit="m", doc="element size h (15 mm, "
                            "sec. 3.2.3)")
     outlet_refinement: float = key(0.5, lo=0.0, hi=1.0, hi_open=False, unit="-",
-                                   doc="element size at the outlet as a fraction of cell_size")
+                                   doc="element size at the outlet as a fraction of cell_size "
+                                   "(held at the outlet line through the discharge; 1: none, as "
+                                   "the thesis's structured mesh)")
     side_wall_friction_deg: float = key(0.0, lo=0.0, hi=90.0, lo_open=False, unit="deg",
                                         doc="friction of the two plates that bound the rig "
                                         "out of plane (0: a slice without them, as the "
