@@ -21,8 +21,9 @@ every run made (width, rate, verdict, folder); every run folder is kept under ``
 
 This continuum of cohesionless grains has no length of its own to set the span of an arch:
 its W_cr follows the mesh at the outlet (at mu = 24.4 deg 6.5 mm with 7.5 mm outlet cells,
-33 mm with 15 mm cells throughout; ``docs/hopper.md``, section 4). The summary gives that size (``outlet_cell_m``) and W_cr in cells of it; compare
-W_cr only between searches on the same mesh.
+33 mm with 15 mm cells throughout; ``docs/hopper.md``, section 4). The summary gives that
+size (``outlet_cell_m``) and W_cr in cells of it; compare W_cr only between searches on the
+same mesh.
 """
 
 from __future__ import annotations
