@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -249,10 +250,23 @@ def critical_width(out, figs):
         (line,) = ax.plot(1e3 * ww[~aa], qq[~aa], "o", label=f"mu = {mu:g} deg, flowing")
         ax.plot(1e3 * ww[aa], qq[aa], "x", color=line.get_color(),
                 label=f"arching; W_cr = {1e3 * s['w_cr_m']:.1f} mm")
-    for name, h in (("wcr_24.4_h20", 0.02), ("wcr_24.4", 0.015), ("wcr_24.4_h10", 0.01)):
+    # the same search on other meshes: W_cr against the cell size at the outlet (the summary's
+    # outlet_cell_m; for searches written before it was recorded, from a run's scenario)
+    cells = []
+    for name in ("wcr_24.4_h20", "wcr_24.4", "wcr_24.4_h10", "wcr_24.4_out7.5"):
         s = _wcr(out, name)
-        if s is not None:
-            res.setdefault("mesh", {})[f"{h:g}"] = s["w_cr_m"]
+        if s is None:
+            continue
+        res.setdefault("mesh", {})[name] = s["w_cr_m"]
+        cell, bulk = s.get("outlet_cell_m"), None
+        resolved = Path(s["runs"][0]["folder"]) / "scenario.toml" if s["runs"] else None
+        if resolved is not None and resolved.is_file():
+            g = tomllib.loads(resolved.read_text())["hopper"]
+            bulk = g["cell_size"]
+            cell = cell or g["cell_size"] * g["outlet_refinement"]
+        if cell is not None:
+            cells.append((cell, s["w_cr_m"], s["w_cr_tolerance_m"],
+                          s.get("widest_arching_m") or s["w_cr_m"], bulk or np.nan))
     if not res:
         return None
     ax.axvline(20.5, color="r", ls=":", label="thesis W_cr = 20.5 mm (mu = 24.4 deg)")
@@ -262,6 +276,29 @@ def critical_width(out, figs):
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     res["_figures"] = [_save(fig, figs / "critical_width.png")]
+    if len(cells) >= 2:
+        fig, ax = _fig()
+        c = np.array(sorted(cells))
+        ax.errorbar(1e3 * c[:, 0], 1e3 * c[:, 1], yerr=1e3 * c[:, 2], fmt="o", capsize=3,
+                    label="W_cr (dichotomy), mu = 24.4 deg")
+        ax.plot(1e3 * c[:, 0], 1e3 * c[:, 3], "v", mfc="none", color="tab:blue",
+                label="widest width that arched")
+        for x, y, bulk in zip(c[:, 0], c[:, 1], c[:, 4], strict=True):
+            if np.isfinite(bulk):
+                ax.annotate(f"{1e3 * bulk:g} mm cells", (1e3 * x, 1e3 * y), fontsize=7,
+                            xytext=(6, -10), textcoords="offset points")
+        ax.axhline(20.5, color="r", ls=":", label="thesis: 20.5 mm (15 mm cells)")
+        lim = 1.1e3 * max(c[:, 0].max(), 0.02)
+        ax.plot([0.0, lim], [0.0, lim], color="0.6", lw=0.8, label="W = one outlet cell")
+        ax.set_xlim(0.0, lim)
+        ax.set_ylim(0.0, 1.2e3 * max(c[:, 3].max(), 0.0205))
+        ax.set_xlabel("cell size at the outlet [mm]")
+        ax.set_ylabel("W_cr [mm]")
+        ax.set_title("the critical width follows the mesh at the outlet", fontsize=10)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+        res["outlet_cell_m"] = c[:, 0].tolist()
+        res["_figures"].append(_save(fig, figs / "wcr_mesh.png"))
     return res
 
 
