@@ -2,9 +2,9 @@
 
 A checkpoint holds, in the global numbering (gathered on rank 0): the current node positions
 and half-step velocities, the active cells (connectivity, plugin state, fixed masses), the
-facet tags and walls of the mesh, the time, step, time steps, discharged mass, gravity, the
-displacement of every moving wall and the history rows. It is a numpy ``.npz`` file (no
-pickles) with the metadata as a JSON string.
+facet tags, walls and local refinements of the mesh, the time, step, time steps, discharged
+mass, gravity, the displacement of every moving wall and the history rows. It is a numpy
+``.npz`` file (no pickles) with the metadata as a JSON string.
 
 :func:`restart` rebuilds a :class:`~biomassfe.solver.explicit.Solver` from it; the model, the
 walls, fixes, loads and sinks are passed again (they are code, not data), and the walls get
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from meshes import TriMesh, Wall
+from meshes import Refinement, TriMesh, Wall
 
 FORMAT = 1
 
@@ -68,6 +68,9 @@ def _write(solver, path, snap, theta, meta) -> None:
         "walls": {k: [list(w.p0), list(w.p1)] for k, w in mesh.walls.items()},
         "params": mesh.params, "h": mesh.h, "state_names": state_names,
         "model": getattr(solver.model, "name", ""),
+        # the mesh's local refinements, the remesher's default after a restart too
+        "refine": [{"size": r.size, "radius": r.radius, "tags": list(r.tags),
+                    "points": [list(q) for q in r.points]} for r in tm.refine],
     })
     arrays["meta"] = np.array(json.dumps(meta))
     path = Path(path)
@@ -116,7 +119,11 @@ def load(path) -> tuple[TriMesh, dict, dict]:
                    cell_tags=np.full(len(arrays["cells"]), meta["names"].get("material", 1)),
                    facets=arrays["facets"], facet_tags=arrays["facet_tags"], names=meta["names"],
                    axisymmetric=meta["axisymmetric"], walls=walls, params=meta["params"],
-                   h=meta["h"])
+                   h=meta["h"],
+                   refine=tuple(Refinement(size=r["size"], radius=r["radius"],
+                                           tags=tuple(r["tags"]),
+                                           points=tuple(tuple(q) for q in r["points"]))
+                                for r in meta.get("refine", [])))
     return mesh, arrays, meta
 
 

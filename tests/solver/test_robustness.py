@@ -94,6 +94,25 @@ def test_restart_continues_the_run(column, tmp_path):
     assert b.wall("lid").points()[0][1] == pytest.approx(a.wall("lid").points()[0][1])
 
 
+def test_a_checkpoint_keeps_the_mesh_refinements(column, tmp_path):
+    """A run resumed or recovered from a checkpoint remeshes with the refinements it was made
+    with (the hopper's outlet line): they travel in the checkpoint."""
+    import dataclasses
+
+    from meshes import Refinement
+
+    refine = (Refinement.along((0.0, 0.0), (0.02, 0.0), 0.005, 0.05),
+              Refinement(0.01, 0.03, tags=(3,)))
+    mesh = dataclasses.replace(column, refine=refine)
+    model = constitutive.get("hypoplastic", "pine-as-ground")
+    a = Solver(mesh, model, void_ratio=1.0, stress=-100.0 * np.eye(3), gravity=(0, -9.81),
+               **_bodies(mesh))
+    a.run(Stage(name="first", duration=0.005))
+    back, _, _ = load(save_checkpoint(a, tmp_path / "ck.npz"))
+    assert back.refine == refine
+    assert restart(tmp_path / "ck.npz", model, **_bodies(mesh)).dmesh.trimesh.refine == refine
+
+
 def test_fields_probes_and_history_are_written(column, tmp_path):
     model = constitutive.get("hypoplastic", "pine-as-ground")
     s = Solver(column, model, void_ratio=1.0, stress=-100.0 * np.eye(3), gravity=(0, -9.81),
