@@ -43,7 +43,8 @@ TABLE_FIELDS = ("q_m_kg_s", "q_m_std_kg_s", "q_m_window_s", "eq_4_5_kg_s", "q_m_
                 "effective_solid_q_V_m3_s", "outlet_density_kg_m3", "discharged_kg",
                 "mass_balance_error", "stop_reason", "initial_density_kg_m3", "charge_kg",
                 # the inclined plane
-                "h_stop_m", "h_std_m", "v_top_m_s", "v_runout_m_s", "omega_deg", "froude",
+                "h_stop_m", "h_std_m", "v_top_m_s", "v_runout_m_s", "omega_deg",
+                "omega_downhill_half_deg", "froude",
                 "h_std_over_h_stop", "flow_kind", "flow_time_s", "charge_kg_per_m",
                 "left_ramp_kg_per_m",
                 # the intruder shear test
