@@ -162,10 +162,15 @@ class MaterialTable:
                          "skeleton with Kozeny-Carman's permeability of grains of size d50 "
                          "(biomassfe.solver.pore_air); false: a dry bulk in vacuum, as the "
                          "thesis's models")
+    tensile_strength: float = key(0.0, lo=0.0, hi=1.0e5, lo_open=False, unit="Pa",
+                                  doc="isotropic tensile strength c_t of the skeleton: the "
+                                  "model runs on the stress shifted by c_t into compression "
+                                  "(constitutive.extensions.cohesion), an apparent cohesion "
+                                  "c_t tan(phi); 0: cohesionless, as the thesis's models")
     overrides: tuple = dataclasses.field(default=(), metadata={"internal": True})
 
     #: keys of the table itself; every other key of [material] overrides a model parameter
-    OWN = ("model", "params", "moisture_content", "d50", "pore_air")
+    OWN = ("model", "params", "moisture_content", "d50", "pore_air", "tensile_strength")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -15,6 +15,7 @@ from typing import Any
 
 import constitutive
 from constitutive.base import ParameterError
+from constitutive.extensions import extend
 from constitutive.parametersets import ParameterSet, resolve
 
 from .config import MaterialTable, Scenario, ScenarioError
@@ -53,6 +54,7 @@ class Material:
         for f in dataclasses.fields(self.model.params):
             v = getattr(self.model.params, f.name)
             out[f.name] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
+        out.update(getattr(self.model, "extra", {}))  # a mechanism's own (c_t of cohesion)
         return out
 
 
@@ -100,6 +102,8 @@ def resolve_material(sc: Scenario) -> Material:
         raise ScenarioError(key, exc.value, exc.allowed, src) from None
     except (TypeError, ValueError) as exc:
         raise ScenarioError("material", overrides, str(exc), src) from None
+    if tab.tensile_strength > 0.0:
+        model = extend(model, "cohesion", c_t=tab.tensile_strength)
     limits = None
     if all(hasattr(params, k) for k in ("e_d0", "e_c0", "e_i0")):
         limits = (float(params.e_d0), float(params.e_c0), float(params.e_i0))

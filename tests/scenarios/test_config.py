@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from biomassfe.scenarios import config
@@ -64,6 +65,8 @@ def test_unknown_key_names_file_key_and_the_allowed_keys(tmp_path):
     ("[material]\n", "geometry", "exactly one of"),
     ("[hopper]\n[output]\nrender_times = [1.0, -2.0]\n", "output.render_times",
      "a list of numbers"),
+    ("[material]\ntensile_strength = -5.0\n[hopper]\n", "material.tensile_strength",
+     "[0, 100000) Pa"),
 ])
 def test_bad_values_are_refused_with_key_and_range(tmp_path, text, key, allowed):
     p = _write(tmp_path, text)
@@ -122,6 +125,29 @@ def test_material_errors_name_the_key(tmp_path):
         with pytest.raises(ScenarioError) as exc:
             resolve_material(config.load(_write(tmp_path, text)))
         assert exc.value.key == key, text
+
+
+def test_a_tensile_strength_runs_the_model_on_the_shifted_stress(tmp_path):
+    """``material.tensile_strength`` wraps the set's model in the cohesion extension: the
+    skeleton carries the stress shifted by c_t into compression, so a stress-free point is a
+    skeleton at the isotropic pressure c_t, and it stiffens by exactly the base model's
+    stiffness there; zero leaves the thesis's model itself."""
+    from constitutive.base import State
+
+    plain = resolve_material(config.load(_write(tmp_path, "[hopper]\n")))
+    assert not hasattr(plain.model, "extra") and "c_t" not in plain.parameters()
+    mat = resolve_material(config.load(_write(tmp_path, "[hopper]\n"),
+                                       ["material.tensile_strength=20.0"]))
+    assert mat.model.extra == {"c_t": 20.0} and mat.parameters()["c_t"] == 20.0
+    assert mat.model.params == plain.model.params  # particle density, e_d0 ... as the set's
+    free = mat.model.initial_state(1, np.zeros((3, 3)), 0.9)
+    shifted = plain.model.initial_state(1, -20.0 * np.eye(3), 0.9)
+    assert mat.model.wave_speed(free) == pytest.approx(plain.model.wave_speed(shifted))
+    assert plain.model.wave_speed(State(stress=np.zeros((1, 3, 3)),
+                                        void_ratio=np.array([0.9]),
+                                        **{k: v for k, v in free.fields.items()
+                                           if k not in ("stress", "void_ratio")})) < \
+        mat.model.wave_speed(free)
 
 
 def test_params_from_a_fitted_file_relative_to_the_scenario(tmp_path):
