@@ -19,11 +19,13 @@ chaotic: a width above the dichotomy's W_cr may arch too, found by the extrapola
 the bracket; every run wider than ``widest_arching_m`` flowed, the bound a design wants) and
 every run made (width, rate, verdict, folder); every run folder is kept under ``DIR/runs/``.
 
-This continuum of cohesionless grains has no length of its own to set the span of an arch:
-its W_cr follows the mesh at the outlet (at mu = 24.4 deg 6.5 mm with 7.5 mm outlet cells,
-33 mm with 15 mm cells throughout; ``docs/hopper.md``, section 4). The summary gives that
-size (``outlet_cell_m``) and W_cr in cells of it; compare W_cr only between searches on the
-same mesh.
+A continuum of cohesionless grains has no length of its own to set the span of an arch: its
+W_cr follows the mesh at the outlet (at mu = 24.4 deg 6.5 mm with 7.5 mm outlet cells, 33 mm
+with 15 mm cells throughout; ``docs/hopper.md``, section 4). The summary gives that size
+(``outlet_cell_m``) and W_cr in cells of it; compare such W_cr only between searches on the
+same mesh. A tensile strength ``material.tensile_strength`` = c_t gives the bulk the length
+``c_t / (rho_0 g)`` (``cohesive_length_m``, rho_0 the charging density): an arch of span W
+carries its weight, of order rho g W per unit area, by a strength of order c_t.
 """
 
 from __future__ import annotations
@@ -68,7 +70,8 @@ def _one(sc_data, source, overrides, width, out, tag, comm, decided):
 def _record(width, data, folder, tag) -> dict:
     return {"width_m": width, "status": "ok", "q_m_kg_s": data["q_m_kg_s"],
             "arching": bool(data["arching"]), "stop_reason": data.get("stop_reason"),
-            "folder": str(folder), "role": tag, "wall_s": data.get("wall_s")}
+            "folder": str(folder), "role": tag, "wall_s": data.get("wall_s"),
+            "initial_density_kg_m3": data.get("initial_density_kg_m3")}
 
 
 def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
@@ -188,10 +191,23 @@ def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
     if not monotonic:
         say(f"[wcr] not monotonic: W = {1e3 * widest:.2f} mm arched, above the dichotomy's "
             f"W_cr; every run wider than that flowed")
-    say(f"[wcr] W_cr = {w_cr / h_out:.2f} outlet cells of {1e3 * h_out:.2f} mm: it follows the "
-        f"mesh at the outlet (no length of the material sets it; docs/hopper.md, section 4)")
+    c_t = sc.material.tensile_strength
+    length = None
+    if c_t > 0.0:
+        from .hopper import G
+
+        rho0 = runs[0]["initial_density_kg_m3"]
+        length = c_t / (rho0 * G)
+        say(f"[wcr] W_cr = {w_cr / length:.2f} c_t / (rho_0 g) = {1e3 * length:.2f} mm, the "
+            f"length the tensile strength c_t = {c_t:g} Pa gives an arch, and "
+            f"{w_cr / h_out:.2f} outlet cells of {1e3 * h_out:.2f} mm")
+    else:
+        say(f"[wcr] W_cr = {w_cr / h_out:.2f} outlet cells of {1e3 * h_out:.2f} mm: it follows "
+            f"the mesh at the outlet (a cohesionless bulk has no length to set it; "
+            f"material.tensile_strength gives one; docs/hopper.md, section 4)")
     summary = {"w_cr_m": w_cr, "w_cr_tolerance_m": 0.5 * (hi - lo), "w_cr_bounds_m": [lo, hi],
                "outlet_cell_m": h_out, "w_cr_in_outlet_cells": w_cr / h_out,
+               "tensile_strength_Pa": c_t, "cohesive_length_m": length,
                "widest_arching_m": widest, "monotonic": monotonic,
                "w_cr_extrapolated_m": w_ext, "w_cr_extrapolated_stderr_m": w_err,
                "extrapolation_note": note,

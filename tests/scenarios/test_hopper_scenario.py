@@ -230,7 +230,7 @@ def _stand_in_rig(arches):
         arch = bool(arches(width))
         q = 1e-4 if arch else 100.0 * (width - 0.02)
         return {"width_m": width, "status": "ok", "q_m_kg_s": q, "arching": arch,
-                "folder": str(out), "role": tag}
+                "folder": str(out), "role": tag, "initial_density_kg_m3": 200.0}
 
     return one
 
@@ -249,6 +249,13 @@ def test_wcr_dichotomy_and_extrapolation_logic(tmp_path, monkeypatch):
     # the thesis's mesh: 15 mm cells at the outlet too; W_cr is given in them as well
     assert s["outlet_cell_m"] == pytest.approx(0.015)
     assert s["w_cr_in_outlet_cells"] == pytest.approx(s["w_cr_m"] / 0.015)
+    assert s["tensile_strength_Pa"] == 0.0 and s["cohesive_length_m"] is None
+    # a tensile strength gives the bulk a length, c_t / (rho_0 g), and W_cr is given in it
+    said = []
+    s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w1", tol=5e-4,
+                           overrides=["material.tensile_strength=20.0"], say=said.append)
+    assert s["cohesive_length_m"] == pytest.approx(20.0 / (200.0 * 9.81))
+    assert any("c_t = 20 Pa" in line and "10.19 mm" in line for line in said), said
     # a first guess that flows: the bracket is widened down to an arching width
     s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w2", tol=5e-4,
                            low=0.03, high=0.05)
