@@ -121,6 +121,29 @@ def test_narrow_outlet_arches_and_wide_one_flows(tmp_path):
     assert not wide["arching"] and wide["q_m_kg_s"] > 0.5 * wide["arching_reference_kg_s"]
 
 
+def test_a_tensile_strength_holds_back_and_then_arches_an_outlet_the_dry_bulk_flows(tmp_path):
+    """A tensile strength c_t gives the bulk the length c_t / (rho_0 g) an arch needs (5 mm per
+    10 Pa at the charging density of 205 kg/m3): on the reduced chapter 3 rig a 60 mm outlet
+    that the cohesionless bulk flows through runs slower at c_t = 30 Pa (15 mm) and arches at
+    60 Pa (30 mm). Measured here: 4.65 and 3.64 kg/s, and at 60 Pa a stop on arching at 1.2 s."""
+    fine = ["hopper.fill_mass=none", "hopper.outlet_refinement=0.5", "hopper.outlet_width=0.06"]
+    rates = {}
+    for c_t in (0.0, 30.0):
+        s = _run(tmp_path, f"c{c_t:g}", fine + [f"material.tensile_strength={c_t!r}",
+                                               "run.discharge_time=1.2"],
+                 scenario="arching_hopper.toml")
+        assert not s["arching"] and abs(s["mass_balance_error"]) < 5e-3
+        rates[c_t] = s["q_m_kg_s"]
+    assert rates[30.0] < 0.9 * rates[0.0], rates
+    held = _run(tmp_path, "c60", fine + ["material.tensile_strength=60.0",
+                                         "run.discharge_time=3.0", "run.arching_window=0.5"],
+                scenario="arching_hopper.toml")
+    assert held["arching"] and held["stop_reason"] == "arching"
+    assert held["q_m_kg_s"] < 0.1 * held["arching_reference_kg_s"]
+    assert abs(held["mass_balance_error"]) < 5e-3
+    assert held["parameters"]["c_t"] == 60.0
+
+
 def test_run_folder_outputs_and_resume(tmp_path):
     out = tmp_path / "pilot"
     sc = config.load(DEMOS / "pilot_hopper.toml",
