@@ -302,6 +302,75 @@ def critical_width(out, figs):
     return res
 
 
+#: the searches with a tensile strength: (study, c_t in Pa, cells at the outlet in m)
+TENSILE_SEARCHES = (("wcr_24.4", 0.0, 0.015), ("wcr_24.4_out7.5", 0.0, 0.0075),
+                    ("wcr_24.4_ct15_out7.5", 15.0, 0.0075), ("wcr_24.4_ct17_out7.5", 17.0, 0.0075),
+                    ("wcr_24.4_ct20_out7.5", 20.0, 0.0075), ("wcr_24.4_ct15_out5", 15.0, 0.005))
+
+
+def tensile_strength(out, figs):
+    """W_cr with a tensile strength c_t (every run's verdict against W, per search) and what
+    c_t does to the pilot hopper's rate (sweep ``tensile_strength``)."""
+    res, rows = {}, []
+    for name, c_t, cell in TENSILE_SEARCHES:
+        s = _wcr(out, name)
+        if s is None:
+            continue
+        runs = [r for r in s["runs"] if r["status"] == "ok"]
+        res[name] = {"tensile_strength_Pa": c_t, "outlet_cell_m": cell, "w_cr_m": s["w_cr_m"],
+                     "tol_m": s["w_cr_tolerance_m"], "widest_arching_m": max(
+                         (r["width_m"] for r in runs if r["arching"]), default=None),
+                     "w_cr_extrapolated_m": s["w_cr_extrapolated_m"],
+                     "w_cr_extrapolated_stderr_m": s["w_cr_extrapolated_stderr_m"],
+                     "cohesive_length_m": s.get("cohesive_length_m"),
+                     "runs": len(runs), "wall_s": s["wall_s"]}
+        rows.append((f"c_t = {c_t:g} Pa, {1e3 * cell:g} mm cells", s, runs))
+    cases = _ok(_cases(out / "tensile_strength"))
+    if not rows and not cases:
+        return None
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10.0, 4.2), dpi=120)
+    ax, bx = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    for k, (_label, s, runs) in enumerate(rows):
+        w = np.array([1e3 * r["width_m"] for r in runs])
+        a = np.array([r["arching"] for r in runs])
+        ax.plot(w[~a], np.full((~a).sum(), k), "o", mfc="none", color="tab:blue",
+                label="flowed" if k == 0 else None)
+        ax.plot(w[a], np.full(a.sum(), k), "x", color="tab:red",
+                label="arched" if k == 0 else None)
+        ax.plot([1e3 * s["w_cr_m"]] * 2, [k - 0.3, k + 0.3], "k-", lw=2,
+                label="W_cr (dichotomy)" if k == 0 else None)
+        if s["w_cr_extrapolated_m"] is not None:
+            ax.plot(1e3 * s["w_cr_extrapolated_m"], k, "d", color="tab:green",
+                    label="W_cr (q_m-W line)" if k == 0 else None)
+    ax.axvline(20.5, color="r", ls=":", label="thesis 20.5 mm")
+    ax.set_yticks(range(len(rows)), [r[0] for r in rows], fontsize=7)
+    ax.set_xlabel("outlet width W [mm]")
+    ax.set_xlim(0.0, 40.0)
+    ax.set_title("arching at mu = 24.4 deg, each run of each search", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3)
+    if cases:
+        ct = np.array([float(_get(c, "material.tensile_strength") or 0.0) for c in cases])
+        q = np.array([c["q_m_kg_s"] for c in cases])
+        ref = np.array([c["eq_4_5_kg_s"] for c in cases])
+        order = np.argsort(ct)
+        bx.plot(ct[order], q[order], "o-", label="this solver, W = 60 mm, mu = 30 deg")
+        bx.axhline(ref[0], color="r", label="Eq. 4.5")
+        bx.axhspan(0.8 * ref[0], 1.2 * ref[0], color="r", alpha=0.12, label="Eq. 4.5 +-20 %")
+        bx.set_xlabel("tensile strength c_t [Pa]")
+        bx.set_ylabel("q_m [kg/s]")
+        bx.set_ylim(0.0, 1.15 * max(q.max(), 1.2 * ref[0]))
+        bx.set_title("the pilot hopper's rate", fontsize=9)
+        bx.legend(fontsize=7)
+        bx.grid(alpha=0.3)
+        res["pilot_q_m"] = {f"{c:g}": {"q_m_kg_s": float(v), "over_eq_4_5": float(v / r - 1.0)}
+                            for c, v, r in zip(ct[order], q[order], ref[order], strict=True)}
+    res["_figures"] = [_save(fig, figs / "wcr_tensile.png")]
+    return res
+
+
 def pore_air(out, figs):
     """The studies with the air in the pores (biomassfe.solver.pore_air) beside the dry
     ones: q_m against W, its mesh convergence and W_cr at mu = 24.4 deg."""
@@ -624,7 +693,7 @@ SECTIONS = [
     ("critical_width", critical_width), ("silo", silo), ("packing", packing),
     ("fill_mass", fill_mass), ("particle_density", particle_density),
     ("mfi_chart", mfi_chart), ("wcr_chart", wcr_chart), ("throughput", throughput),
-    ("moisture", moisture), ("pore_air", pore_air),
+    ("moisture", moisture), ("pore_air", pore_air), ("tensile_strength", tensile_strength),
 ]
 
 

@@ -45,6 +45,18 @@ STUDIES = {
     "wcr_24.4_h10": ("wcr", "arching_hopper.toml", ["hopper.cell_size=0.01"]),
     # the outlet's cells halved (7.5 mm), the rest of the mesh the thesis's
     "wcr_24.4_out7.5": ("wcr", "arching_hopper.toml", ["hopper.outlet_refinement=0.5"]),
+    # a tensile strength c_t (material.tensile_strength): the length c_t / (rho_0 g) an arch
+    # needs, which a cohesionless bulk lacks; on 7.5 mm outlet cells and on 5 mm ones
+    # (searches to +-0.5 mm from the bracket given last, m)
+    **{f"wcr_24.4_ct{c:g}_out7.5": ("wcr", "arching_hopper.toml",
+                                     [f"material.tensile_strength={c!r}",
+                                      "hopper.outlet_refinement=0.5"], 5e-4, lo, hi)
+       for c, lo, hi in ((15.0, 0.012, 0.03), (17.0, 0.016, 0.026), (20.0, 0.014, 0.03))},
+    "wcr_24.4_ct15_out5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=15.0",
+                                                          "hopper.outlet_refinement=0.3333"],
+                           5e-4, 0.012, 0.03),
+    "tensile_strength": ("sweep", "sweep_tensile_strength.toml"),
+    "outlet_width_tensile": ("sweep", "sweep_outlet_width_tensile.toml"),
     # the air in the pores (biomassfe.solver.pore_air), left out of the thesis's models
     "outlet_width_air": ("sweep", "sweep_outlet_width_air.toml"),
     "mesh_air": ("sweep", "sweep_mesh_air.toml"),
@@ -83,7 +95,9 @@ def run_studies(out: Path, names: list[str], comm) -> None:
                 continue
             try:
                 critical_width(SC / file, folder, overrides=rest[0], comm=comm,
-                               tol=rest[1] if len(rest) > 1 else 5e-4)
+                               tol=rest[1] if len(rest) > 1 else 5e-4,
+                               low=rest[2] if len(rest) > 2 else None,
+                               high=rest[3] if len(rest) > 3 else None)
             except RuntimeError as exc:
                 if comm.rank == 0:
                     (folder / "failed.txt").write_text(str(exc) + "\n")
