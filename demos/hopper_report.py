@@ -305,7 +305,17 @@ def critical_width(out, figs):
 #: the searches with a tensile strength: (study, c_t in Pa, cells at the outlet in m)
 TENSILE_SEARCHES = (("wcr_24.4", 0.0, 0.015), ("wcr_24.4_out7.5", 0.0, 0.0075),
                     ("wcr_24.4_ct15_out7.5", 15.0, 0.0075), ("wcr_24.4_ct17_out7.5", 17.0, 0.0075),
-                    ("wcr_24.4_ct20_out7.5", 20.0, 0.0075), ("wcr_24.4_ct15_out5", 15.0, 0.005))
+                    ("wcr_24.4_ct20_out7.5", 20.0, 0.0075), ("wcr_24.4_ct15_out5", 15.0, 0.005),
+                    ("wcr_24.4_ct15_out2.5", 15.0, 0.0025))
+
+
+def _cohesive_length(folder: Path, c_t: float) -> float | None:
+    """c_t / (rho_0 g) from the charging density of a search's first run (for a search
+    written before ``biomassfe wcr`` recorded it)."""
+    runs = sorted((folder / "runs").glob("*/summary.json"))
+    if c_t <= 0.0 or not runs:
+        return None
+    return c_t / (json.loads(runs[0].read_text())["initial_density_kg_m3"] * 9.81)
 
 
 def tensile_strength(out, figs):
@@ -322,16 +332,21 @@ def tensile_strength(out, figs):
                          (r["width_m"] for r in runs if r["arching"]), default=None),
                      "w_cr_extrapolated_m": s["w_cr_extrapolated_m"],
                      "w_cr_extrapolated_stderr_m": s["w_cr_extrapolated_stderr_m"],
-                     "cohesive_length_m": s.get("cohesive_length_m"),
+                     "cohesive_length_m": s.get("cohesive_length_m") or _cohesive_length(
+                         out / name, c_t),
                      "runs": len(runs), "wall_s": s["wall_s"]}
         rows.append((f"c_t = {c_t:g} Pa, {1e3 * cell:g} mm cells", s, runs))
     cases = _ok(_cases(out / "tensile_strength"))
-    if not rows and not cases:
+    series = {name: {c["_scenario"]["hopper"]["outlet_width"]: c["q_m_kg_s"]
+                     for c in _ok(_cases(out / name))}
+              for name in ("outlet_width", "outlet_width_air", "outlet_width_tensile",
+                           "outlet_width_tensile_air")}
+    if not rows and not cases and not series["outlet_width_tensile"]:
         return None
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(10.0, 4.2), dpi=120)
-    ax, bx = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    fig = Figure(figsize=(13.0, 4.2), dpi=120)
+    ax, bx, cx = (fig.add_subplot(1, 3, k) for k in (1, 2, 3))
     for k, (_label, s, runs) in enumerate(rows):
         w = np.array([1e3 * r["width_m"] for r in runs])
         a = np.array([r["arching"] for r in runs])
@@ -347,24 +362,52 @@ def tensile_strength(out, figs):
     ax.axvline(20.5, color="r", ls=":", label="thesis 20.5 mm")
     ax.set_yticks(range(len(rows)), [r[0] for r in rows], fontsize=7)
     ax.set_xlabel("outlet width W [mm]")
-    ax.set_xlim(0.0, 40.0)
+    ax.set_xlim(0.0, 45.0)
+    ax.set_ylim(-0.5, len(rows) + 1.2)  # room for the legend above the rows
     ax.set_title("arching at mu = 24.4 deg, each run of each search", fontsize=9)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper center", ncol=3)
     ax.grid(alpha=0.3)
+    ww = np.linspace(0.02, 0.11, 100)
+    _eq45_band(bx, ww)
+    styles = {"outlet_width": ("bo", "dry, cohesionless (the thesis's model)"),
+              "outlet_width_air": ("gs", "pore air, cohesionless"),
+              "outlet_width_tensile": ("m^", "dry, c_t = 17 Pa"),
+              "outlet_width_tensile_air": ("kv", "pore air, c_t = 17 Pa")}
+    for name, pts in series.items():
+        if not pts:
+            continue
+        W = np.array(sorted(pts))
+        q = np.array([pts[w] for w in W])
+        bx.plot(1e3 * W, q, styles[name][0], label=styles[name][1])
+        res[name] = {"W_m": W.tolist(), "q_m_kg_s": q.tolist(),
+                     "over_eq_4_5": (q / _eq45(W, 30.0) - 1.0).tolist()}
+    bx.set_xlabel("outlet width W [mm]")
+    bx.set_ylabel("q_m [kg/s] (whole rig, L = 0.4 m)")
+    bx.set_title("q_m against W, mu = 30 deg", fontsize=9)
+    bx.legend(fontsize=7)
+    bx.grid(alpha=0.3)
     if cases:
         ct = np.array([float(_get(c, "material.tensile_strength") or 0.0) for c in cases])
         q = np.array([c["q_m_kg_s"] for c in cases])
         ref = np.array([c["eq_4_5_kg_s"] for c in cases])
         order = np.argsort(ct)
-        bx.plot(ct[order], q[order], "o-", label="this solver, W = 60 mm, mu = 30 deg")
-        bx.axhline(ref[0], color="r", label="Eq. 4.5")
-        bx.axhspan(0.8 * ref[0], 1.2 * ref[0], color="r", alpha=0.12, label="Eq. 4.5 +-20 %")
-        bx.set_xlabel("tensile strength c_t [Pa]")
-        bx.set_ylabel("q_m [kg/s]")
-        bx.set_ylim(0.0, 1.15 * max(q.max(), 1.2 * ref[0]))
-        bx.set_title("the pilot hopper's rate", fontsize=9)
-        bx.legend(fontsize=7)
-        bx.grid(alpha=0.3)
+        cx.plot(ct[order], q[order], "o-", label="this solver, W = 60 mm, 15 mm cells")
+        mesh_cases = _ok(_cases(out / "mesh_tensile"))
+        if mesh_cases:
+            for c in mesh_cases:
+                h = c["_scenario"]["hopper"]["cell_size"]
+                cx.plot(_get(c, "material.tensile_strength"), c["q_m_kg_s"], "s", mfc="none",
+                        label=f"c_t = 17 Pa, {1e3 * h:g} mm cells")
+            res["mesh_tensile"] = {f"{c['_scenario']['hopper']['cell_size']:g}": c["q_m_kg_s"]
+                                   for c in mesh_cases}
+        cx.axhline(ref[0], color="r", label="Eq. 4.5")
+        cx.axhspan(0.8 * ref[0], 1.2 * ref[0], color="r", alpha=0.12, label="Eq. 4.5 +-20 %")
+        cx.set_xlabel("tensile strength c_t [Pa]")
+        cx.set_ylabel("q_m [kg/s]")
+        cx.set_ylim(0.0, 1.15 * max(q.max(), 1.2 * ref[0]))
+        cx.set_title("the pilot hopper's rate (W = 60 mm)", fontsize=9)
+        cx.legend(fontsize=7)
+        cx.grid(alpha=0.3)
         res["pilot_q_m"] = {f"{c:g}": {"q_m_kg_s": float(v), "over_eq_4_5": float(v / r - 1.0)}
                             for c, v, r in zip(ct[order], q[order], ref[order], strict=True)}
     res["_figures"] = [_save(fig, figs / "wcr_tensile.png")]

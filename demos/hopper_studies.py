@@ -55,8 +55,13 @@ STUDIES = {
     "wcr_24.4_ct15_out5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=15.0",
                                                           "hopper.outlet_refinement=0.3333"],
                            5e-4, 0.012, 0.03),
+    "wcr_24.4_ct15_out2.5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=15.0",
+                                                            "hopper.outlet_refinement=0.16667"],
+                             5e-4, 0.006, 0.014, [0.018, 0.024]),
     "tensile_strength": ("sweep", "sweep_tensile_strength.toml"),
     "outlet_width_tensile": ("sweep", "sweep_outlet_width_tensile.toml"),
+    "mesh_tensile": ("sweep", "sweep_mesh_tensile.toml"),
+    "outlet_width_tensile_air": ("sweep", "sweep_outlet_width_tensile_air.toml"),
     # the air in the pores (biomassfe.solver.pore_air), left out of the thesis's models
     "outlet_width_air": ("sweep", "sweep_outlet_width_air.toml"),
     "mesh_air": ("sweep", "sweep_mesh_air.toml"),
@@ -97,7 +102,8 @@ def run_studies(out: Path, names: list[str], comm) -> None:
                 critical_width(SC / file, folder, overrides=rest[0], comm=comm,
                                tol=rest[1] if len(rest) > 1 else 5e-4,
                                low=rest[2] if len(rest) > 2 else None,
-                               high=rest[3] if len(rest) > 3 else None)
+                               high=rest[3] if len(rest) > 3 else None,
+                               widths=rest[4] if len(rest) > 4 else None)
             except RuntimeError as exc:
                 if comm.rank == 0:
                     (folder / "failed.txt").write_text(str(exc) + "\n")
