@@ -55,6 +55,13 @@ STUDIES = {
     "wcr_24.4_ct15_out5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=15.0",
                                                           "hopper.outlet_refinement=0.3333"],
                            5e-4, 0.012, 0.03),
+    # c_t = 25 Pa on 5 mm outlet cells (where c_t = 15 Pa's W_cr has converged to 4 %), at
+    # the three half angles of Fig. 3.6b
+    **{f"wcr_{mu:g}_ct25_out5": ("wcr", "arching_hopper.toml",
+                                 ["material.tensile_strength=25.0",
+                                  "hopper.outlet_refinement=0.3333",
+                                  f"hopper.half_angle_deg={mu!r}"], 5e-4, 0.014, 0.03)
+       for mu in (24.4, 30.0, 36.0)},
     "wcr_24.4_ct15_out2.5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=15.0",
                                                             "hopper.outlet_refinement=0.16667"],
                              5e-4, 0.006, 0.014, [0.018, 0.024]),

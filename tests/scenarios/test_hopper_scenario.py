@@ -125,7 +125,8 @@ def test_a_tensile_strength_holds_back_and_then_arches_an_outlet_the_dry_bulk_fl
     """A tensile strength c_t gives the bulk the length c_t / (rho_0 g) an arch needs (4.2 mm
     per 10 Pa at the charging density of 241.6 kg/m3): on the reduced chapter 3 rig a 60 mm
     outlet that the cohesionless bulk flows through runs slower at c_t = 30 Pa (12.7 mm) and
-    arches at 60 Pa (25 mm). Measured here: 4.65 and 3.64 kg/s, and at 60 Pa a stop on arching at 1.2 s."""
+    arches at 60 Pa (25 mm). Measured here: 4.65 and 3.64 kg/s, and at 60 Pa a stop on
+    arching at 1.2 s."""
     fine = ["hopper.fill_mass=none", "hopper.outlet_refinement=0.5", "hopper.outlet_width=0.06"]
     rates = {}
     for c_t in (0.0, 30.0):
