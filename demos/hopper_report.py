@@ -302,11 +302,16 @@ def critical_width(out, figs):
     return res
 
 
-#: the searches with a tensile strength: (study, c_t in Pa, cells at the outlet in m)
-TENSILE_SEARCHES = (("wcr_24.4", 0.0, 0.015), ("wcr_24.4_out7.5", 0.0, 0.0075),
-                    ("wcr_24.4_ct15_out7.5", 15.0, 0.0075), ("wcr_24.4_ct17_out7.5", 17.0, 0.0075),
-                    ("wcr_24.4_ct20_out7.5", 20.0, 0.0075), ("wcr_24.4_ct15_out5", 15.0, 0.005),
-                    ("wcr_24.4_ct15_out2.5", 15.0, 0.0025))
+#: the searches with a tensile strength: (study, c_t in Pa, cells at the outlet in m, mu)
+TENSILE_SEARCHES = (("wcr_24.4", 0.0, 0.015, 24.4), ("wcr_24.4_out7.5", 0.0, 0.0075, 24.4),
+                    ("wcr_24.4_ct15_out7.5", 15.0, 0.0075, 24.4),
+                    ("wcr_24.4_ct17_out7.5", 17.0, 0.0075, 24.4),
+                    ("wcr_24.4_ct20_out7.5", 20.0, 0.0075, 24.4),
+                    ("wcr_24.4_ct15_out5", 15.0, 0.005, 24.4),
+                    ("wcr_24.4_ct15_out2.5", 15.0, 0.0025, 24.4),
+                    ("wcr_24.4_ct25_out5", 25.0, 0.005, 24.4),
+                    ("wcr_30_ct25_out5", 25.0, 0.005, 30.0),
+                    ("wcr_36_ct25_out5", 25.0, 0.005, 36.0))
 
 
 def _cohesive_length(folder: Path, c_t: float) -> float | None:
@@ -322,12 +327,13 @@ def tensile_strength(out, figs):
     """W_cr with a tensile strength c_t (every run's verdict against W, per search) and what
     c_t does to the pilot hopper's rate (sweep ``tensile_strength``)."""
     res, rows = {}, []
-    for name, c_t, cell in TENSILE_SEARCHES:
+    for name, c_t, cell, mu in TENSILE_SEARCHES:
         s = _wcr(out, name)
         if s is None:
             continue
         runs = [r for r in s["runs"] if r["status"] == "ok"]
-        res[name] = {"tensile_strength_Pa": c_t, "outlet_cell_m": cell, "w_cr_m": s["w_cr_m"],
+        res[name] = {"tensile_strength_Pa": c_t, "outlet_cell_m": cell, "mu_deg": mu,
+                     "w_cr_m": s["w_cr_m"],
                      "tol_m": s["w_cr_tolerance_m"], "widest_arching_m": max(
                          (r["width_m"] for r in runs if r["arching"]), default=None),
                      "w_cr_extrapolated_m": s["w_cr_extrapolated_m"],
@@ -335,7 +341,8 @@ def tensile_strength(out, figs):
                      "cohesive_length_m": s.get("cohesive_length_m") or _cohesive_length(
                          out / name, c_t),
                      "runs": len(runs), "wall_s": s["wall_s"]}
-        rows.append((f"c_t = {c_t:g} Pa, {1e3 * cell:g} mm cells", s, runs))
+        rows.append((f"c_t = {c_t:g} Pa, {1e3 * cell:g} mm cells"
+                     + (f", mu = {mu:g}" if mu != 24.4 else ""), s, runs))
     cases = _ok(_cases(out / "tensile_strength"))
     series = {name: {c["_scenario"]["hopper"]["outlet_width"]: c["q_m_kg_s"]
                      for c in _ok(_cases(out / name))}
@@ -345,7 +352,7 @@ def tensile_strength(out, figs):
         return None
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(13.0, 4.2), dpi=120)
+    fig = Figure(figsize=(14.0, 4.8), dpi=120)
     ax, bx, cx = (fig.add_subplot(1, 3, k) for k in (1, 2, 3))
     for k, (_label, s, runs) in enumerate(rows):
         w = np.array([1e3 * r["width_m"] for r in runs])
@@ -362,9 +369,9 @@ def tensile_strength(out, figs):
     ax.axvline(20.5, color="r", ls=":", label="thesis 20.5 mm")
     ax.set_yticks(range(len(rows)), [r[0] for r in rows], fontsize=7)
     ax.set_xlabel("outlet width W [mm]")
-    ax.set_xlim(0.0, 45.0)
+    ax.set_xlim(0.0, 60.0)
     ax.set_ylim(-0.5, len(rows) + 1.2)  # room for the legend above the rows
-    ax.set_title("arching at mu = 24.4 deg, each run of each search", fontsize=9)
+    ax.set_title("arching: each run of each search (mu = 24.4 deg unless said)", fontsize=9)
     ax.legend(fontsize=7, loc="upper center", ncol=3)
     ax.grid(alpha=0.3)
     ww = np.linspace(0.02, 0.11, 100)
