@@ -46,8 +46,8 @@ STUDIES = {
     # the outlet's cells halved (7.5 mm), the rest of the mesh the thesis's
     "wcr_24.4_out7.5": ("wcr", "arching_hopper.toml", ["hopper.outlet_refinement=0.5"]),
     # a tensile strength c_t (material.tensile_strength): the length c_t / (rho_0 g) an arch
-    # needs, which a cohesionless bulk lacks; on 7.5 mm outlet cells and on 5 mm ones
-    # (searches to +-0.5 mm from the bracket given last, m)
+    # needs, which a cohesionless bulk lacks; on 7.5, 5 and 2.5 mm outlet cells (searches to
+    # +-0.5 mm from the bracket given last, m, and the extrapolation's widths where given)
     **{f"wcr_24.4_ct{c:g}_out7.5": ("wcr", "arching_hopper.toml",
                                      [f"material.tensile_strength={c!r}",
                                       "hopper.outlet_refinement=0.5"], 5e-4, lo, hi)
