@@ -106,16 +106,22 @@ def test_air_drawn_into_the_loosening_outlet_slows_the_discharge(widths, tmp_pat
     assert np.hypot(*(c[low] - (0.0, 0.05 / np.tan(np.radians(30.0))))) < 0.2
 
 
+def _arches(tmp_path, name, extra) -> dict:
+    """A reduced chapter 3 run that must stop on arching: its rate below a tenth of the
+    flowing reference (sec. 3.3.2), nothing lost."""
+    s = _run(tmp_path, name, extra + ["run.discharge_time=3.0", "run.arching_window=0.5"],
+             scenario="arching_hopper.toml")
+    assert s["arching"] and s["stop_reason"] == "arching"
+    assert s["q_m_kg_s"] < 0.1 * s["arching_reference_kg_s"]
+    assert abs(s["mass_balance_error"]) < 5e-3
+    return s
+
+
 def test_narrow_outlet_arches_and_wide_one_flows(tmp_path):
     # the shipped chapter 3 scenario (mu = 24.4 deg, plates slid open), reduced: 30 mm cells
     # with 15 mm ones at the outlet (W_cr follows the outlet's cells: docs/hopper.md, sec. 4)
     fine = ["hopper.fill_mass=none", "hopper.outlet_refinement=0.5"]
-    narrow = _run(tmp_path, "narrow", fine + ["hopper.outlet_width=0.008",
-                                              "run.discharge_time=3.0", "run.arching_window=0.5"],
-                  scenario="arching_hopper.toml")
-    assert narrow["arching"] and narrow["stop_reason"] == "arching"
-    assert narrow["q_m_kg_s"] < 0.1 * narrow["arching_reference_kg_s"]
-    assert abs(narrow["mass_balance_error"]) < 5e-3
+    _arches(tmp_path, "narrow", fine + ["hopper.outlet_width=0.008"])
     wide = _run(tmp_path, "wide", fine + ["hopper.outlet_width=0.08", "run.discharge_time=0.8"],
                 scenario="arching_hopper.toml")
     assert not wide["arching"] and wide["q_m_kg_s"] > 0.5 * wide["arching_reference_kg_s"]
@@ -136,12 +142,7 @@ def test_a_tensile_strength_holds_back_and_then_arches_an_outlet_the_dry_bulk_fl
         assert not s["arching"] and abs(s["mass_balance_error"]) < 5e-3
         rates[c_t] = s["q_m_kg_s"]
     assert rates[30.0] < 0.9 * rates[0.0], rates
-    held = _run(tmp_path, "c60", fine + ["material.tensile_strength=60.0",
-                                         "run.discharge_time=3.0", "run.arching_window=0.5"],
-                scenario="arching_hopper.toml")
-    assert held["arching"] and held["stop_reason"] == "arching"
-    assert held["q_m_kg_s"] < 0.1 * held["arching_reference_kg_s"]
-    assert abs(held["mass_balance_error"]) < 5e-3
+    held = _arches(tmp_path, "c60", fine + ["material.tensile_strength=60.0"])
     assert held["parameters"]["c_t"] == 60.0
 
 
