@@ -32,6 +32,8 @@ STUDIES = {
     "silo": ("run", "flat_silo.toml", []),
     "silo_h20": ("run", "flat_silo.toml", ["hopper.cell_size=0.02"]),
     "silo_h10": ("run", "flat_silo.toml", ["hopper.cell_size=0.01"]),
+    # the residual heap with a tensile strength (docs/hopper.md, section 4b)
+    "silo_ct25": ("run", "flat_silo.toml", ["material.tensile_strength=25.0"]),
     "packing": ("sweep", "sweep_packing.toml"),
     "fill_mass": ("sweep", "sweep_fill_mass.toml"),
     "throughput": ("sweep", "sweep_throughput.toml"),
@@ -62,6 +64,9 @@ STUDIES = {
                                   "hopper.outlet_refinement=0.3333",
                                   f"hopper.half_angle_deg={mu!r}"], 5e-4, 0.014, 0.03)
        for mu in (24.4, 30.0, 36.0)},
+    "wcr_24.4_ct21_out5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=21.0",
+                                                          "hopper.outlet_refinement=0.3333"],
+                           5e-4, 0.014, 0.03, [0.03, 0.04, 0.05]),
     "wcr_24.4_ct15_out2.5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=15.0",
                                                             "hopper.outlet_refinement=0.16667"],
                              5e-4, 0.006, 0.014, [0.018, 0.024]),
