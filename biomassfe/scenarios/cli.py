@@ -117,11 +117,10 @@ def _print_summary(s: dict, out) -> None:
 
     if MPI.COMM_WORLD.rank != 0:
         return
-    air = s.get("pore_air")
-    air = f", pore air (d = {1e3 * air['particle_size_m']:.2g} mm)" if air else ""
-    c_t = s.get("parameters", {}).get("c_t")
-    air += f", tensile strength {c_t:g} Pa" if c_t else ""
-    lines = [f"{s['scenario']}: {s['model']} ({s['params']}){air}, {s['cells']} cells, "
+    air, c_t = s.get("pore_air"), s.get("parameters", {}).get("c_t")
+    extras = (f", pore air (d = {1e3 * air['particle_size_m']:.2g} mm)" if air else "") + \
+        (f", tensile strength {c_t:g} Pa" if c_t else "")
+    lines = [f"{s['scenario']}: {s['model']} ({s['params']}){extras}, {s['cells']} cells, "
              f"{s['steps']} steps, {s['wall_s']:.1f} s wall, stopped: {s['stop_reason']}"]
     lines += experiment_class(s["kind"]).summary_lines(s)
     note = cut_note(s)
