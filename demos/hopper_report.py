@@ -651,6 +651,40 @@ def wcr_chart(out, figs):
             "_figures": [p]}
 
 
+def wcr_chart_tensile(out, figs):
+    # the chart again with c_t = 25 Pa on 5 mm outlet cells (section 4b), where W_cr has a
+    # length; at phi_w = 8.5 deg the section-4b searches to +-0.5 mm are its points
+    pts = {}
+    for d in sorted(out.glob("wcr_chart_ct25_mu*")):
+        s = _wcr(out, d.name)
+        if s is not None:
+            mu = float(d.name.split("_mu")[1].split("_")[0])
+            pts[(mu, float(d.name.split("_phiw")[1]))] = s
+    for mu in (24.4, 30.0, 36.0):
+        s = _wcr(out, f"wcr_{mu:g}_ct25_out5")
+        if s is not None and (mu, 8.5) not in pts:
+            pts[(mu, 8.5)] = s
+    if not pts:
+        return None
+    rows = [{"mu_deg": m, "phi_w_deg": w, "w_cr_m": s["w_cr_m"],
+             "w_cr_tolerance_m": s["w_cr_tolerance_m"],
+             "widest_arching_m": s.get("widest_arching_m"), "monotonic": s.get("monotonic"),
+             "w_cr_extrapolated_m": s.get("w_cr_extrapolated_m"),
+             "runs": len(s.get("runs", [])), "wall_s": s.get("wall_s")}
+            for (m, w), s in sorted(pts.items())]
+    res = {"tensile_strength_Pa": 25.0, "points": rows}
+    if len(rows) >= 3:
+        from biomassfe.scenarios import plots
+
+        a = np.array([[r["mu_deg"], r["phi_w_deg"], r["w_cr_m"]] for r in rows])
+        res["_figures"] = [plots.plot_chart(
+            a[:, 1], a[:, 0], 1e3 * a[:, 2], figs / "wcr_chart_tensile.png",
+            xlabel="wall friction phi_w [deg]", ylabel="half angle mu [deg]",
+            cbar_label="W_cr [mm]", title="critical outlet width, c_t = 25 Pa, 5 mm outlet "
+            "cells (thesis Fig. 4.5b)")]
+    return res
+
+
 def throughput(out, figs):
     from biomassfe.scenarios.design import fit_throughput
 
@@ -715,26 +749,57 @@ def _throughput_at(W, args, **coef):
 
 
 def moisture(out, figs):
-    cases = _ok(_cases(out / "moisture"))
+    # the 28 kg sweep and, where run, the ensemble of charges 0.7-1.4 % off it: every draw a
+    # point, the mean over the draws of each set with its standard error
+    cases = _ok(_cases(out / "moisture")) + _ok(_cases(out / "moisture_ensemble"))
     if not cases:
         return None
     cases = sorted(cases, key=lambda c: c["moisture_content"])
     mc = np.array([c["moisture_content"] for c in cases])
     q = np.array([c["q_m_kg_s"] for c in cases])
     qs = np.array([c["effective_solid_q_m_kg_s"] for c in cases])
+    qv = np.array([c.get("q_V_m3_s", np.nan) for c in cases], dtype=float)
+    sets = np.unique(mc)
+    stats = {}
+    for key, v in (("q_m_kg_s", q), ("effective_solid_q_m_kg_s", qs), ("q_V_m3_s", qv)):
+        mean = [float(v[mc == m].mean()) for m in sets]
+        n = [int((mc == m).sum()) for m in sets]
+        se = [float(v[mc == m].std(ddof=1) / np.sqrt(k)) if k > 1 else None
+              for m, k in zip(sets, n, strict=True)]
+        stats[key] = {"mean": mean, "stderr": se, "draws": n}
     fig, ax = _fig()
-    ax.plot(100 * mc, q, "bo-", label="total q_m")
-    ax.plot(100 * mc, qs, "gs-", label="effective solid flux q_m / (1 + MC) (Eq. 6.3)")
+    for key, v, style, label in (
+            ("q_m_kg_s", q, "bo", "total q_m"),
+            ("effective_solid_q_m_kg_s", qs, "gs", "effective solid flux q_m / (1 + MC) "
+             "(Eq. 6.3)")):
+        ax.plot(100 * mc, v, style, ms=3, alpha=0.45)
+        st = stats[key]
+        err = [e if e is not None else 0.0 for e in st["stderr"]]
+        lo, hi = min(st["draws"]), max(st["draws"])
+        n = f"{lo}" if lo == hi else f"{lo}-{hi}"
+        ax.errorbar(100 * sets, st["mean"], yerr=err, fmt=style + "-", capsize=3,
+                    label=f"{label}:\nmean of {n} draws (charges 27.6-28.4 kg) +- s.e.")
     ax.axvline(30, color="k", ls=":", label="fibre saturation point (30 %)")
     ax.set_xlabel("moisture content [%]")
     ax.set_ylabel("q_m [kg/s]")
     ax.set_title("mu = 45 deg, W = 60 mm, no-slip walls (thesis Fig. 6.6c-d)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    return {"moisture_content": mc.tolist(), "q_m_kg_s": q.tolist(),
-            "effective_solid_q_m_kg_s": qs.tolist(),
-            "q_V_m3_s": [c.get("q_V_m3_s") for c in cases],
-            "effective_solid_q_V_m3_s": [c.get("effective_solid_q_V_m3_s") for c in cases],
+    base = sorted(_ok(_cases(out / "moisture")), key=lambda c: c["moisture_content"])
+    return {"moisture_content": [float(m) for m in sets],
+            "mean": stats,
+            "draws": [{"moisture_content": c["moisture_content"],
+                       "fill_mass_kg": _get(c, "hopper.fill_mass"),
+                       "q_m_kg_s": c["q_m_kg_s"],
+                       "effective_solid_q_m_kg_s": c["effective_solid_q_m_kg_s"],
+                       "q_V_m3_s": c.get("q_V_m3_s")}
+                      for c in cases],
+            "charge_28kg": {"q_m_kg_s": [c["q_m_kg_s"] for c in base],
+                            "effective_solid_q_m_kg_s": [c["effective_solid_q_m_kg_s"]
+                                                         for c in base],
+                            "q_V_m3_s": [c.get("q_V_m3_s") for c in base],
+                            "effective_solid_q_V_m3_s": [c.get("effective_solid_q_V_m3_s")
+                                                         for c in base]},
             "_figures": [_save(fig, figs / "moisture.png")]}
 
 
@@ -743,7 +808,8 @@ SECTIONS = [
     ("wall_friction", wall_friction), ("numerics", numerics),
     ("critical_width", critical_width), ("silo", silo), ("packing", packing),
     ("fill_mass", fill_mass), ("particle_density", particle_density),
-    ("mfi_chart", mfi_chart), ("wcr_chart", wcr_chart), ("throughput", throughput),
+    ("mfi_chart", mfi_chart), ("wcr_chart", wcr_chart),
+    ("wcr_chart_tensile", wcr_chart_tensile), ("throughput", throughput),
     ("moisture", moisture), ("pore_air", pore_air), ("tensile_strength", tensile_strength),
 ]
 

@@ -39,6 +39,7 @@ STUDIES = {
     "throughput": ("sweep", "sweep_throughput.toml"),
     "friction_angle": ("sweep", "sweep_friction_angle.toml"),
     "moisture": ("sweep", "sweep_moisture.toml"),
+    "moisture_ensemble": ("sweep", "sweep_moisture_ensemble.toml"),
     "particle_density": ("sweep", "sweep_particle_density.toml"),
     "mfi_chart": ("sweep", "sweep_mfi_chart.toml"),
     "wcr_30": ("wcr", "arching_hopper.toml", ["hopper.half_angle_deg=30.0"]),
@@ -88,6 +89,16 @@ for _mu, _pw in WCR_CHART:
     STUDIES[f"wcr_chart_mu{_mu:g}_phiw{_pw:g}"] = (
         "wcr", "arching_hopper.toml", [f"hopper.half_angle_deg={_mu!r}",
                                        f"hopper.wall_friction_deg={_pw!r}"], 1e-3)
+#: the same chart with a tensile strength, c_t = 25 Pa on 5 mm outlet cells, where W_cr has a
+#: length (docs/hopper.md, section 4b); at phi_w = 8.5 deg the report takes wcr_*_ct25_out5
+WCR_CHART_CT = [(mu, pw) for mu in (24.4, 36.0, 45.0) for pw in (8.5, 20.0, 30.0)
+                if not (pw == 8.5 and mu in (24.4, 36.0))]
+for _mu, _pw in WCR_CHART_CT:
+    STUDIES[f"wcr_chart_ct25_mu{_mu:g}_phiw{_pw:g}"] = (
+        "wcr", "arching_hopper.toml", ["material.tensile_strength=25.0",
+                                       "hopper.outlet_refinement=0.3333",
+                                       f"hopper.half_angle_deg={_mu!r}",
+                                       f"hopper.wall_friction_deg={_pw!r}"], 1e-3, 0.014, 0.04)
 
 
 def run_studies(out: Path, names: list[str], comm) -> None:
