@@ -8,7 +8,9 @@ figures and writes ``numbers.json`` with every figure quoted in the write-up::
     .venv/bin/python demos/hopper_studies.py --out runs/studies --only outlet_width,mesh
     .venv/bin/python demos/hopper_studies.py --out runs/studies --report-only --docs docs/img
 
-On two cores the whole set takes about two and a half hours (the W_cr chart half of it).
+On two cores the whole set takes about four and a half hours (the sum of the runs' wall
+times, 2026-12-25): the W_cr searches 3.7 hours of it, the seven new points of the chart
+with c_t = 25 Pa one hour.
 """
 
 from __future__ import annotations

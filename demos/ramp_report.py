@@ -159,6 +159,8 @@ def profiles(cs):
 
 #: the pine's angle of repose, which the thesis's omega equals (sec. 5.3.4, 6.3.3)
 THESIS_OMEGA = 44.0
+#: the label of a G-B grid run with a tensile strength whose summaries do not name it
+TENSILE = "G-B, with a tensile strength"
 
 
 def omega(c) -> tuple[float | None, str]:
@@ -199,9 +201,9 @@ def fig_omega(groups: dict, path: Path) -> None:
     for name, pts in groups.items():
         if not pts:
             continue
-        marker, colour = styles.get(name, ("s", "k"))
+        marker, colour = styles.get(name, ("s", "tab:green"))
         th, om = np.array(pts).T
-        jitter = 0.25 if name == "DP-mu(I)" else -0.25
+        jitter = {"G-B hypoplastic": -0.25, "DP-mu(I)": 0.25}.get(name, 0.0)
         ax.plot(th + jitter, om, marker, color=colour, mfc="none", label=name)
     ax.axhline(THESIS_OMEGA, color="k", lw=1.0, label="thesis: ~44 deg at every angle")
     lim = np.array([28.0, 41.0])
@@ -393,10 +395,18 @@ def main(argv=None) -> int:
                     help="more G-B sweep folders for the omega figure (reruns of grid cases "
                     "with omega in their summary take the place of the grid's)")
     ap.add_argument("--omega-dp", type=Path, nargs="*", default=[])
+    ap.add_argument("--gb-tensile", type=Path, default=None,
+                    help="the G-B grid with a tensile strength "
+                    "(sweep_inclined_plane_tensile.toml), drawn as a third model")
     ap.add_argument("--out", type=Path, default=Path("docs/img"))
     args = ap.parse_args(argv)
     models = {name: cases(folder) for name, folder in
               (("G-B hypoplastic", args.gb), ("DP-mu(I)", args.dp))}
+    if args.gb_tensile is not None and cases(args.gb_tensile):
+        ct = cases(args.gb_tensile)
+        c_t = next((c["summary"]["params"].get("c_t") for c in ct
+                    if c["summary"].get("params")), None)
+        models[TENSILE if c_t is None else f"G-B, c_t = {c_t:g} Pa"] = ct
     models = {k: v for k, v in models.items() if v}
     i0 = cases(args.i0)
     if i0:  # the set's own I_0 = 9e-4 at the same gate, from the DP grid
@@ -430,9 +440,9 @@ def main(argv=None) -> int:
         fig_ensemble(numbers["ensemble_34deg"], args.out / "ramp_34_ensemble.png")
     groups, source = {}, {}
     more = {"G-B hypoplastic": args.omega_gb, "DP-mu(I)": args.omega_dp}
-    for name in ("G-B hypoplastic", "DP-mu(I)"):
+    for name in ["G-B hypoplastic", "DP-mu(I)"] + [m for m in models if m.startswith("G-B,")]:
         best = {}
-        extra = [c for folder in more[name] for c in cases(folder)]
+        extra = [c for folder in more.get(name, []) for c in cases(folder)]
         for c in models.get(name, []) + ens_cases.get(name, []) + extra:
             om, why = omega(c)
             # one point per run: the same case rerun (the same angle, gate and charge) is
