@@ -209,12 +209,69 @@ def fig_omega(groups: dict, path: Path) -> None:
     lim = np.array([28.0, 41.0])
     ax.plot(lim, lim, ":", color="0.5", lw=0.8, label="omega = theta (the ramp's own angle)")
     ax.set_xlim(*lim)
-    ax.set_ylim(lim[0] - 2.0, THESIS_OMEGA + 2.0)
+    top = max([THESIS_OMEGA] + [o for pts in groups.values() for _, o in pts])
+    ax.set_ylim(lim[0] - 2.0, top + 2.0)
     ax.set_xlabel("ramp angle theta [deg]")
     ax.set_ylabel("omega [deg]")
     ax.set_title("surface angle after stopping, close to the ramp's end\n(thesis Fig. 5.6d; "
                  "each point one run)", fontsize=9)
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def _tensile_strength(c) -> float:
+    f = c["folder"] / "scenario.toml"
+    return float(tomllib.loads(f.read_text())["material"].get("tensile_strength", 0.0))
+
+
+def tensile_scan(scan: list, models: dict, more_gb: list) -> list[dict]:
+    """omega and h_stop of the stopped G-B runs at the scan's gate opening, by (theta, c_t):
+    the scan's runs, and the grids' (c_t = 0 and the tensile grid) at the same gate."""
+    h0 = next(c["h0"] for c in scan if c["h0"] is not None) if any(
+        c["h0"] is not None for c in scan) else None
+    if h0 is None:  # the gate is fixed in the scan, not a grid key: read it from the case
+        f = scan[0]["folder"] / "scenario.toml"
+        h0 = float(tomllib.loads(f.read_text())["ramp"]["gate_opening_m"])
+    pool = list(scan) + [c for k, cs in models.items() if k.startswith("G-B") for c in cs]
+    pool += [c for folder in more_gb for c in cases(folder)]
+    rows = {}
+    for c in pool:
+        gate = c["h0"] if c["h0"] is not None else h0 if c in scan else None
+        if gate is None or abs(gate - h0) > 1e-9:
+            continue
+        om, why = omega(c)
+        if om is None:
+            continue
+        key = (c["theta"], _tensile_strength(c))
+        if key not in rows or why == "summary":
+            rows[key] = {"theta_deg": c["theta"], "tensile_strength_Pa": key[1],
+                         "gate_opening_m": h0, "omega_deg": round(om, 1),
+                         "omega_downhill_half_deg": c["summary"].get("omega_downhill_half_deg"),
+                         "h_stop_m": _value(c, "h_stop_m"), "from": why}
+    return [rows[k] for k in sorted(rows)]
+
+
+def fig_tensile_scan(rows: list, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.4), dpi=110)
+    ax = fig.add_subplot(111)
+    for th, colour in ((29.5, "tab:blue"), (34.0, "tab:orange"), (37.0, "tab:green"),
+                       (40.0, "tab:red")):
+        pts = sorted((r["tensile_strength_Pa"], r["omega_deg"]) for r in rows
+                     if r["theta_deg"] == th)
+        if pts:
+            ct, om = np.array(pts).T
+            ax.plot(ct, om, "o-", color=colour, label=f"theta = {th:g} deg")
+    ax.axhline(THESIS_OMEGA, color="k", lw=1.0, label="thesis: ~44 deg")
+    ax.set_xlabel("tensile strength c_t [Pa]")
+    ax.set_ylabel("omega [deg]")
+    h0 = rows[0]["gate_opening_m"] if rows else None
+    ax.set_title(f"G-B deposit's surface angle against c_t, h0 = {h0:g} m, 2 cm cells\n"
+                 "(thesis sec. 5.3.4; c_t not measured)", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
 
@@ -395,6 +452,9 @@ def main(argv=None) -> int:
                     help="more G-B sweep folders for the omega figure (reruns of grid cases "
                     "with omega in their summary take the place of the grid's)")
     ap.add_argument("--omega-dp", type=Path, nargs="*", default=[])
+    ap.add_argument("--tensile-scan", type=Path, default=None,
+                    help="G-B runs over material.tensile_strength at one gate "
+                    "(sweep_inclined_plane_tensile_scan.toml): omega against c_t")
     ap.add_argument("--gb-tensile", type=Path, default=None,
                     help="the G-B grid with a tensile strength "
                     "(sweep_inclined_plane_tensile.toml), drawn as a third model")
@@ -404,8 +464,8 @@ def main(argv=None) -> int:
               (("G-B hypoplastic", args.gb), ("DP-mu(I)", args.dp))}
     if args.gb_tensile is not None and cases(args.gb_tensile):
         ct = cases(args.gb_tensile)
-        c_t = next((c["summary"]["params"].get("c_t") for c in ct
-                    if c["summary"].get("params")), None)
+        c_t = next((tomllib.loads(f.read_text())["material"].get("tensile_strength")
+                    for c in ct if (f := c["folder"] / "scenario.toml").is_file()), None)
         models[TENSILE if c_t is None else f"G-B, c_t = {c_t:g} Pa"] = ct
     models = {k: v for k, v in models.items() if v}
     i0 = cases(args.i0)
@@ -463,6 +523,10 @@ def main(argv=None) -> int:
                 for th in sorted({t for t, _ in v})} for k, v in groups.items()}
         numbers["omega_from"] = source
         fig_omega(groups, args.out / "ramp_omega.png")
+    if args.tensile_scan is not None and cases(args.tensile_scan):
+        scan = tensile_scan(cases(args.tensile_scan), models, more["G-B hypoplastic"])
+        numbers["omega_against_tensile_strength"] = scan
+        fig_tensile_scan(scan, args.out / "ramp_omega_tensile.png")
     print(json.dumps(numbers, indent=1))
     return 0
 
