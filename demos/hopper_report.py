@@ -760,6 +760,7 @@ def moisture(out, figs):
     q = np.array([c["q_m_kg_s"] for c in cases])
     qs = np.array([c["effective_solid_q_m_kg_s"] for c in cases])
     qv = np.array([c.get("q_V_m3_s", np.nan) for c in cases], dtype=float)
+    charge = [_get(c, "hopper.fill_mass") for c in cases]
     sets = np.unique(mc)
     stats = {}
     for key, v in (("q_m_kg_s", q), ("effective_solid_q_m_kg_s", qs), ("q_V_m3_s", qv)):
@@ -779,7 +780,8 @@ def moisture(out, figs):
         lo, hi = min(st["draws"]), max(st["draws"])
         n = f"{lo}" if lo == hi else f"{lo}-{hi}"
         ax.errorbar(100 * sets, st["mean"], yerr=err, fmt=style + "-", capsize=3,
-                    label=f"{label}:\nmean of {n} draws (charges 27.6-28.4 kg) +- s.e.")
+                    label=f"{label}:\nmean of {n} draws (charges {min(charge):g}-"
+                    f"{max(charge):g} kg) +- s.e.")
     ax.axvline(30, color="k", ls=":", label="fibre saturation point (30 %)")
     ax.set_xlabel("moisture content [%]")
     ax.set_ylabel("q_m [kg/s]")
@@ -790,11 +792,11 @@ def moisture(out, figs):
     return {"moisture_content": [float(m) for m in sets],
             "mean": stats,
             "draws": [{"moisture_content": c["moisture_content"],
-                       "fill_mass_kg": _get(c, "hopper.fill_mass"),
+                       "fill_mass_kg": m,
                        "q_m_kg_s": c["q_m_kg_s"],
                        "effective_solid_q_m_kg_s": c["effective_solid_q_m_kg_s"],
                        "q_V_m3_s": c.get("q_V_m3_s")}
-                      for c in cases],
+                      for c, m in zip(cases, charge, strict=True)],
             "charge_28kg": {"q_m_kg_s": [c["q_m_kg_s"] for c in base],
                             "effective_solid_q_m_kg_s": [c["effective_solid_q_m_kg_s"]
                                                          for c in base],

@@ -30,6 +30,10 @@ and draws, beside what the thesis states (its plotted points are not published a
   surface (``omega_downhill_half_deg`` absent) are measured again, with the same function,
   on their last checkpoint, where that checkpoint's deposit is the final one (its thickness
   at the six layers within a quarter of a cell of the summary's h_stop).
+* With ``--gb-tensile`` (``sweep_inclined_plane_tensile.toml``) the G-B grid with a tensile
+  strength is a third model in the figures above; with ``--tensile-scan``
+  (``sweep_inclined_plane_tensile_scan.toml``) ``ramp_omega_tensile.png`` draws omega
+  against c_t at the scan's gate opening, with the grids' runs at that gate.
 
 A case that failed or did not stop is left out of a figure and listed; nothing is filled in.
 The numbers go to stdout as JSON.
@@ -228,17 +232,15 @@ def _tensile_strength(c) -> float:
 def tensile_scan(scan: list, models: dict, more_gb: list) -> list[dict]:
     """omega and h_stop of the stopped G-B runs at the scan's gate opening, by (theta, c_t):
     the scan's runs, and the grids' (c_t = 0 and the tensile grid) at the same gate."""
-    h0 = next(c["h0"] for c in scan if c["h0"] is not None) if any(
-        c["h0"] is not None for c in scan) else None
-    if h0 is None:  # the gate is fixed in the scan, not a grid key: read it from the case
-        f = scan[0]["folder"] / "scenario.toml"
-        h0 = float(tomllib.loads(f.read_text())["ramp"]["gate_opening_m"])
-    pool = list(scan) + [c for k, cs in models.items() if k.startswith("G-B") for c in cs]
+    # the gate is a fixed key of the scan, not a grid key: read it from a case
+    f = scan[0]["folder"] / "scenario.toml"
+    h0 = float(tomllib.loads(f.read_text())["ramp"]["gate_opening_m"])
+    pool = [dict(c, h0=h0) for c in scan]
+    pool += [c for k, cs in models.items() if k.startswith("G-B") for c in cs]
     pool += [c for folder in more_gb for c in cases(folder)]
     rows = {}
     for c in pool:
-        gate = c["h0"] if c["h0"] is not None else h0 if c in scan else None
-        if gate is None or abs(gate - h0) > 1e-9:
+        if c["h0"] is None or abs(c["h0"] - h0) > 1e-9:
             continue
         om, why = omega(c)
         if om is None:
@@ -246,7 +248,8 @@ def tensile_scan(scan: list, models: dict, more_gb: list) -> list[dict]:
         key = (c["theta"], _tensile_strength(c))
         if key not in rows or why == "summary":
             rows[key] = {"theta_deg": c["theta"], "tensile_strength_Pa": key[1],
-                         "gate_opening_m": h0, "omega_deg": round(om, 1),
+                         "gate_opening_m": h0, "cell_size_m": c["cell_size"],
+                         "omega_deg": round(om, 1),
                          "omega_downhill_half_deg": c["summary"].get("omega_downhill_half_deg"),
                          "h_stop_m": _value(c, "h_stop_m"), "from": why}
     return [rows[k] for k in sorted(rows)]
@@ -267,9 +270,9 @@ def fig_tensile_scan(rows: list, path: Path) -> None:
     ax.axhline(THESIS_OMEGA, color="k", lw=1.0, label="thesis: ~44 deg")
     ax.set_xlabel("tensile strength c_t [Pa]")
     ax.set_ylabel("omega [deg]")
-    h0 = rows[0]["gate_opening_m"] if rows else None
-    ax.set_title(f"G-B deposit's surface angle against c_t, h0 = {h0:g} m, 2 cm cells\n"
-                 "(thesis sec. 5.3.4; c_t not measured)", fontsize=9)
+    cells = ", ".join(f"{100 * h:g}" for h in sorted({r["cell_size_m"] for r in rows}))
+    ax.set_title(f"G-B deposit's surface angle against c_t, h0 = {rows[0]['gate_opening_m']:g} "
+                 f"m, {cells} cm cells\n(thesis sec. 5.3.4; c_t not measured)", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
