@@ -673,7 +673,10 @@ def wcr_chart_tensile(out, figs):
              "w_cr_extrapolated_m": s.get("w_cr_extrapolated_m"),
              "runs": len(s.get("runs", [])), "wall_s": s.get("wall_s")}
             for (m, w), s in sorted(pts.items())]
-    res = {"tensile_strength_Pa": 25.0, "points": rows}
+    # the strength as the searches recorded it (every point of the chart has the same one)
+    res = {"tensile_strength_Pa": sorted({s.get("tensile_strength_Pa") for s in pts.values()},
+                                         key=str),
+           "points": rows}
     if len(rows) >= 3:
         from biomassfe.scenarios import plots
 
