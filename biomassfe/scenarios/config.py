@@ -256,6 +256,12 @@ class RampTable:
     box_wall_friction_deg: float = key(0.0, lo=0.0, hi=90.0, lo_open=False, unit="deg",
                                        doc="friction of the box walls (0: the normal velocity "
                                        "only, as the thesis's model constrained them)")
+    side_wall_friction_deg: float = key(0.0, lo=0.0, hi=90.0, lo_open=False, unit="deg",
+                                        doc="friction of the ramp's and box's two side walls "
+                                        "out of plane (0: the plane-strain section without "
+                                        "them, as in the thesis's model)")
+    side_wall_spacing: float = key(0.3048, lo=0.0, hi=10.0, unit="m", doc="width between the "
+                                   "side walls (not in the thesis: 1 ft assumed, as box_width)")
     cell_size: float = key(0.02, lo=0.0, hi=0.2, unit="m", doc="element size h")
     gate_refinement: float = key(0.5, lo=0.0, hi=1.0, hi_open=False, unit="-",
                                  doc="element size at the gate as a fraction of cell_size")

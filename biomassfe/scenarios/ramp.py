@@ -6,8 +6,10 @@ material fills the box; the box's front wall slides up and opens a gate of heigh
 floor; the material flows down the ramp until it stops (or leaves its end, where it is
 removed and booked). Plane strain: the section at the ramp's middle plane (the symmetric
 surface of sec. 5.2.2). What that leaves out against the 3-D rig: the friction of the ramp's
-side walls and the variation of thickness and velocity across the ramp's width (Fig. 5.4b,e),
-which the thesis's measurements at the middle plane see least.
+side walls (opt-in: ``ramp.side_wall_friction_deg`` adds it as a Coulomb body force on the
+out-of-plane stress, :class:`~biomassfe.solver.walls.SideWalls`) and the variation of thickness
+and velocity across the ramp's width (Fig. 5.4b,e), which the thesis's measurements at the
+middle plane see least.
 
 1. **Charge** the box at a uniform density; **settle** under gravity with local damping, the
    gate closed (a rigid wall), until the material's root-mean-square speed is below
@@ -216,8 +218,13 @@ class RampFlow(Experiment):
     def solver_kwargs(self, failure_path=None) -> dict:
         from biomassfe.solver import SinkLine
         from biomassfe.solver.explicit import SolverOptions
+        from biomassfe.solver.walls import SideWalls
 
         r = self.run_opts
+        g = self.g
+        side = None
+        if g.side_wall_friction_deg > 0.0:
+            side = SideWalls(g.side_wall_friction_deg, g.side_wall_spacing)
         end = self.L * self.tangent
         opts = SolverOptions(safety=r.time_step_safety, depth=1.0,
                              distortion=r.step_distortion,
@@ -227,7 +234,7 @@ class RampFlow(Experiment):
         # material past the ramp's end falls off it: removed there and booked
         sink = SinkLine((float(end[0]), float(end[1])), normal=tuple(-self.tangent), name="end")
         return {"walls": self.walls(self.t_open), "sinks": [sink], "options": opts,
-                "pore_air": self.pore_air}
+                "side_walls": side, "pore_air": self.pore_air}
 
     def make_solver(self, failure_path=None, comm=None):
         from biomassfe.solver import Solver

@@ -119,6 +119,21 @@ def test_stopping_thickness_falls_as_the_ramp_steepens(ramp_gentle, tmp_path):
     assert abs(steep["mass_balance_error"]) < 5e-3
 
 
+def test_side_walls_hold_material_on_the_ramp_and_slow_its_front(ramp_gentle, tmp_path):
+    # the 3-D rig's side walls as a Coulomb body force on -sigma_zz (SideWalls): at 4 cm cells
+    # 30 deg walls 0.15 m apart kept 2.6 kg/m from leaving the ramp's end against 7.7 without
+    # them, and the front took 1.38 s against 0.99 s to reach it
+    walled = _run(tmp_path, "walled", "inclined_plane.toml",
+                  RAMP + ["ramp.angle_deg=29.5", "ramp.side_wall_friction_deg=30",
+                          "ramp.side_wall_spacing=0.15"])
+    free = ramp_gentle
+    assert walled["stop_reason"] == "stopped"
+    assert 0.0 < walled["left_ramp_kg_per_m"] < 0.6 * free["left_ramp_kg_per_m"]
+    assert walled["v_runout_m_s"] < 0.85 * free["v_runout_m_s"]
+    assert walled["charge_kg_per_m"] == pytest.approx(free["charge_kg_per_m"])
+    assert abs(walled["mass_balance_error"]) < 5e-3
+
+
 #: DP-mu(I) as the DP sweep runs it: a deposit that has stopped rings at 8-9 mm/s rms
 DP = ["material.model=dp_mu_i", "material.params=pine-dp-mu-i", "ramp.initial_density=242",
       "ramp.flow_stop_speed=0.01"]

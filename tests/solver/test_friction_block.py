@@ -64,3 +64,60 @@ def test_block_sticks_below_the_friction_angle(make_rectangle, theta_deg, phi_de
     assert abs(xs[-1] - xs[0]) < 1e-3
     late = ts > 0.25
     assert abs(np.polyfit(ts[late], xs[late], 1)[0]) < 1e-3  # no creeping drift
+
+
+# The side plates of a plane-strain slice (SideWalls): each plate carries -sigma_zz and resists
+# the in-plane motion with tan(phi_s) (-sigma_zz), a body force 2 tan(phi_s) (-sigma_zz) / B
+# per unit volume for plates B apart. A block with free sides carries sigma_xx = 0 and, in
+# plane strain, sigma_zz = nu sigma_yy = nu rho g cos(theta) (y - SIDE), which do not change
+# while it slides rigidly; on a frictionless floor its centre of mass therefore accelerates at
+# g sin(theta) - tan(phi_s) nu g cos(theta) SIDE / B.
+NU = 0.3  # linear-elastic-verification
+
+
+def _free_sides(theta):
+    def stress(c):
+        s = np.zeros((len(c), 3, 3))
+        s[:, 1, 1] = -RHO * G * math.cos(theta) * (SIDE - c[:, 1])
+        s[:, 2, 2] = NU * s[:, 1, 1]
+        return s
+
+    return stress
+
+
+def _side_slide(make_rectangle, theta_deg, side_deg, spacing, duration=0.5):
+    from biomassfe.solver.walls import SideWalls
+
+    mesh = make_rectangle(SIDE, SIDE, 0.02)
+    model = constitutive.get("linear_elastic", "linear-elastic-verification")
+    th = math.radians(theta_deg)
+    s = Solver(mesh, model, void_ratio=1.0, stress=_free_sides(th),
+               gravity=(G * math.sin(th), -G * math.cos(th)),
+               walls=[RigidWall(segment=Wall((-10.0, 0.0), (10.0, 0.0)), name="floor",
+                                friction_deg=0.0)],
+               side_walls=SideWalls(side_deg, spacing))
+    ts, xs = [], []
+    for _ in s.steps(Stage(name="slide", duration=duration)):
+        ts.append(s.t)
+        xs.append(np.sum(s.mass * s.x[:, 0]) / s.mass.sum())
+    return np.array(ts), np.array(xs)
+
+
+@pytest.mark.parametrize("side_deg, spacing", [(20.0, 0.1), (30.0, 0.2)])
+def test_side_plates_slow_a_sliding_block_by_their_coulomb_force(make_rectangle, side_deg,
+                                                                 spacing):
+    th = math.radians(30.0)
+    ts, xs = _side_slide(make_rectangle, 30.0, side_deg, spacing)
+    drag = math.tan(math.radians(side_deg)) * NU * G * math.cos(th) * SIDE / spacing
+    late = ts > 0.1
+    a = 2.0 * np.polyfit(ts[late], xs[late], 2)[0]
+    assert a == pytest.approx(G * math.sin(th) - drag, rel=0.02)
+    assert drag > 0.1 * G * math.sin(th)  # the test sees the plates, not the round-off
+
+
+def test_side_plates_hold_a_block_their_friction_can_carry(make_rectangle):
+    # tan(30 deg) nu cos(10 deg) SIDE / B = 0.171 against sin(8 deg) = 0.139: it holds
+    ts, xs = _side_slide(make_rectangle, 8.0, 30.0, 0.1)
+    assert abs(xs[-1] - xs[0]) < 1e-3
+    late = ts > 0.25
+    assert abs(np.polyfit(ts[late], xs[late], 1)[0]) < 1e-3
