@@ -34,6 +34,9 @@ and draws, beside what the thesis states (its plotted points are not published a
   strength is a third model in the figures above; with ``--tensile-scan``
   (``sweep_inclined_plane_tensile_scan.toml``) ``ramp_omega_tensile.png`` draws omega
   against c_t at the scan's gate opening, with the grids' runs at that gate.
+* With ``--side-walls`` (``sweep_inclined_plane_side_walls.toml``) ``ramp_side_walls.png``
+  draws the deposit, omega, h_stop and the mass past the ramp's end against the side walls'
+  drag 2 tan(phi_s) / B.
 
 A case that failed or did not stop is left out of a figure and listed; nothing is filled in.
 The numbers go to stdout as JSON.
@@ -279,6 +282,94 @@ def fig_tensile_scan(rows: list, path: Path) -> None:
     fig.savefig(path)
 
 
+def _side_walls(c) -> tuple[float, float]:
+    """(friction_deg, spacing_m) of a run's side walls, from its resolved scenario."""
+    ramp = tomllib.loads((c["folder"] / "scenario.toml").read_text())["ramp"]
+    return float(ramp.get("side_wall_friction_deg", 0.0)), float(ramp.get("side_wall_spacing",
+                                                                           0.3048))
+
+
+def side_wall_rows(cs: list) -> list[dict]:
+    """One row per stopped run of the side-wall sweep: its walls, the plates' drag coefficient
+    2 tan(phi_s) / B [1/m] (the body force per unit of -sigma_zz), and what the deposit gave."""
+    rows = []
+    for c in cs:
+        if not c["stopped"]:
+            continue
+        phi, b = _side_walls(c)
+        s = c["summary"]
+        om, _ = omega(c)
+        rows.append({"theta_deg": c["theta"], "side_wall_friction_deg": phi,
+                     "side_wall_spacing_m": b,
+                     "drag_per_m": 2.0 * np.tan(np.radians(phi)) / b,
+                     "stop_reason": c["row"]["stop_reason"],
+                     "omega_deg": None if om is None else round(om, 1),
+                     "omega_downhill_half_deg": _float(s.get("omega_downhill_half_deg")),
+                     "h_stop_mm": round(1e3 * s["h_stop_m"], 1),
+                     "h_stop_profile_mm": [round(1e3 * h, 1) for h in s["h_stop_profile_m"]],
+                     "h_stop_mean_mm": round(1e3 * float(np.mean(s["h_stop_profile_m"])), 1),
+                     "h_std_mm": round(1e3 * s["h_std_m"], 1),
+                     "v_top_m_s": _float(s.get("v_top_m_s")),
+                     "v_runout_m_s": _float(s.get("v_runout_m_s")),
+                     "left_ramp_kg_per_m": round(s["left_ramp_kg_per_m"], 2),
+                     "charge_kg_per_m": round(s["charge_kg_per_m"], 2),
+                     "flow_time_s": _float(s.get("flow_time_s")),
+                     "wall_s": _float(s.get("wall_s"))})
+    return sorted(rows, key=lambda r: (r["theta_deg"], r["drag_per_m"]))
+
+
+def fig_side_walls(rows: list, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10.0, 7.4), dpi=100)
+    axs = fig.subplots(2, 2)
+    colours = {29.5: "tab:blue", 34.0: "tab:orange", 37.0: "tab:green", 40.0: "tab:red"}
+    thetas = sorted({r["theta_deg"] for r in rows})
+    ax = axs[0, 0]
+    shown = [r for r in rows if r["theta_deg"] == thetas[0]]
+    cmap = __import__("matplotlib").colormaps["viridis"]
+    top = max(r["drag_per_m"] for r in shown) or 1.0
+    for r in shown:
+        x = np.linspace(0.0, 1.22, len(r["h_stop_profile_mm"]))
+        label = (f"{r['side_wall_friction_deg']:g} deg, B = {r['side_wall_spacing_m']:g} m"
+                 if r["drag_per_m"] > 0 else "no side walls")
+        ax.plot(x, r["h_stop_profile_mm"], "o-", color=cmap(0.85 * r["drag_per_m"] / top),
+                label=label)
+    ax.set_xlabel("x along the ramp [m]")
+    ax.set_ylabel("h_stop [mm]")
+    ax.set_title(f"deposit along the ramp, theta = {thetas[0]:g} deg (Fig. 5.5a)", fontsize=9)
+    ax.legend(fontsize=7)
+    for ax, key, label in ((axs[0, 1], "omega_deg", "omega [deg]"),
+                           (axs[1, 0], "h_stop_mean_mm", "h_stop [mm]"),
+                           (axs[1, 1], "left_ramp_kg_per_m", "left the ramp's end [kg/m]")):
+        for th in thetas:
+            pts = [(r["drag_per_m"], r[key]) for r in rows
+                   if r["theta_deg"] == th and r[key] is not None]
+            if pts:
+                d, y = np.array(pts).T
+                tail = ", mean of the six layers" if key == "h_stop_mean_mm" else ""
+                ax.plot(d, y, "o-", color=colours.get(th, "k"),
+                        label=f"theta = {th:g} deg{tail}")
+            if key == "h_stop_mean_mm":
+                d, y = np.array([(r["drag_per_m"], r["h_stop_mm"]) for r in rows
+                                 if r["theta_deg"] == th]).T
+                ax.plot(d, y, "o--", color=colours.get(th, "k"), mfc="none", lw=0.8,
+                        label=f"theta = {th:g} deg, at x = 0.61 m")
+        ax.set_xlabel("side walls' drag 2 tan(phi_s) / B [1/m]")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axs[0, 1].axhline(THESIS_OMEGA, color="k", lw=1.0, label="thesis: ~44 deg")
+    axs[0, 1].legend(fontsize=7)
+    axs[0, 1].set_title("surface angle after stopping (sec. 5.3.4)", fontsize=9)
+    axs[1, 0].set_title("stopping thickness (Fig. 5.5a, 5.6c)", fontsize=9)
+    axs[1, 1].set_title("material past the ramp's end", fontsize=9)
+    fig.suptitle("G-B with the ramp's side walls (2-D section plus their Coulomb friction on "
+                 "-sigma_zz), h0 = 0.31 m", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
 def fig_h_stop(models: dict, path: Path) -> None:
     from matplotlib.figure import Figure
 
@@ -461,6 +552,9 @@ def main(argv=None) -> int:
     ap.add_argument("--gb-tensile", type=Path, default=None,
                     help="the G-B grid with a tensile strength "
                     "(sweep_inclined_plane_tensile.toml), drawn as a third model")
+    ap.add_argument("--side-walls", type=Path, default=None,
+                    help="G-B runs with the ramp's side walls "
+                    "(sweep_inclined_plane_side_walls.toml): ramp_side_walls.png")
     ap.add_argument("--out", type=Path, default=Path("docs/img"))
     args = ap.parse_args(argv)
     models = {name: cases(folder) for name, folder in
@@ -530,6 +624,12 @@ def main(argv=None) -> int:
         scan = tensile_scan(cases(args.tensile_scan), models, more["G-B hypoplastic"])
         numbers["omega_against_tensile_strength"] = scan
         fig_tensile_scan(scan, args.out / "ramp_omega_tensile.png")
+    if args.side_walls is not None and cases(args.side_walls):
+        sw = cases(args.side_walls)
+        numbers["side_walls"] = side_wall_rows(sw)
+        numbers["left_out"]["side walls"] = left_out(sw)
+        if numbers["side_walls"]:
+            fig_side_walls(numbers["side_walls"], args.out / "ramp_side_walls.png")
     print(json.dumps(numbers, indent=1))
     return 0
 
