@@ -582,6 +582,64 @@ def fill_mass(out, figs):
                    "mu = 24.4 deg, W = 70 mm (thesis Fig. 3.9a)", "fill_mass.png")
 
 
+def _stage_rates(c) -> dict:
+    """The rate while the bin still holds material and after it has run down into the hopper
+    (thesis sec. 3.4.5: the first stage ends when the top surface reaches the hopper-bin
+    junction). The split is by mass: the bin holds M - M_h, with M_h the hopper part's
+    cross-section at the charging density times the depth (``meshes.hopper_area``); the
+    settled charge is denser, so the bin empties a little earlier, and the first stage is fitted
+    up to 0.8 (M - M_h) discharged, the second from M - M_h + 0.05 M to the steady window's
+    end, each only where it lasts 0.5 s."""
+    from meshes.hopper import hopper_area
+
+    h = c["_scenario"]["hopper"]
+    mu, W, B = h["half_angle_deg"], h["outlet_width"], h["bin_width"]
+    L = h["axial_length"]
+    yb = 0.5 * B / np.tan(np.radians(mu))
+    m_hop = c["initial_density_kg_m3"] * hopper_area(mu, W, B, yb) * L
+    M = c["charge_kg"]
+    t, m = _history(c["_folder"])
+    t0, t1 = c["q_m_window_s"]
+    m_bin = M - m_hop
+
+    def fit(sel):
+        if np.count_nonzero(sel) < 5 or np.ptp(t[sel]) < 0.5:
+            return None, None
+        return float(np.polyfit(t[sel], m[sel], 1)[0]), [float(t[sel][0]), float(t[sel][-1])]
+
+    live = (t >= t0) & (t <= t1)
+    q1, w1 = fit(live & (m <= 0.8 * m_bin)) if m_bin > 0.0 else (None, None)
+    q2, w2 = fit(live & (m >= max(m_bin, 0.0) + 0.05 * M))
+    return {"W_m": W, "M_kg": M, "hopper_part_kg": round(m_hop, 2), "bin_kg": round(m_bin, 2),
+            "q_m_kg_s": c["q_m_kg_s"], "first_stage_kg_s": q1, "first_stage_window_s": w1,
+            "second_stage_kg_s": q2, "second_stage_window_s": w2}
+
+
+def fill_mass_stages(out, figs):
+    """Fig. 3.9b-c: the two stages' rates against the charged mass, at every width run."""
+    cases = _ok(_cases(out / "fill_mass")) + _ok(_cases(out / "fill_mass_widths"))
+    if not cases:
+        return None
+    rows = sorted((_stage_rates(c) for c in cases), key=lambda r: (r["W_m"], r["M_kg"]))
+    fig, ax = _fig()
+    for i, W in enumerate(sorted({r["W_m"] for r in rows})):
+        sub = [r for r in rows if r["W_m"] == W]
+        colour = f"C{i}"
+        for key, style, name in (("first_stage_kg_s", "o-", "1st stage"),
+                                 ("second_stage_kg_s", "s--", "2nd stage")):
+            pts = [(r["M_kg"], r[key]) for r in sub if r[key] is not None]
+            if pts:
+                ax.plot(*np.array(pts).T, style, color=colour, mfc="none" if "2nd" in name
+                        else colour, label=f"W = {1e3 * W:g} mm, {name}")
+    ax.set_xlabel("charged mass M [kg]")
+    ax.set_ylabel("q_m [kg/s]")
+    ax.set_title("the two stages against the charge, mu = 24.4 deg (thesis Fig. 3.9b-c:\n"
+                 "the 1st falls with M at every W, the 2nd stages overlap)", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return {"rows": rows, "_figures": [_save(fig, figs / "fill_mass_stages.png")]}
+
+
 def particle_density(out, figs):
     cases = _ok(_cases(out / "particle_density"))
     if not cases:
@@ -813,7 +871,8 @@ SECTIONS = [
     ("outlet_width", outlet_width), ("mesh", mesh), ("mohr_coulomb", mohr_coulomb),
     ("wall_friction", wall_friction), ("numerics", numerics),
     ("critical_width", critical_width), ("silo", silo), ("packing", packing),
-    ("fill_mass", fill_mass), ("particle_density", particle_density),
+    ("fill_mass", fill_mass), ("fill_mass_stages", fill_mass_stages),
+    ("particle_density", particle_density),
     ("mfi_chart", mfi_chart), ("wcr_chart", wcr_chart),
     ("wcr_chart_tensile", wcr_chart_tensile), ("throughput", throughput),
     ("moisture", moisture), ("pore_air", pore_air), ("tensile_strength", tensile_strength),

@@ -38,6 +38,7 @@ STUDIES = {
     "silo_ct25": ("run", "flat_silo.toml", ["material.tensile_strength=25.0"]),
     "packing": ("sweep", "sweep_packing.toml"),
     "fill_mass": ("sweep", "sweep_fill_mass.toml"),
+    "fill_mass_widths": ("sweep", "sweep_fill_mass_widths.toml"),
     "throughput": ("sweep", "sweep_throughput.toml"),
     "friction_angle": ("sweep", "sweep_friction_angle.toml"),
     "moisture": ("sweep", "sweep_moisture.toml"),
