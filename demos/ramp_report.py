@@ -31,9 +31,13 @@ and draws, beside what the thesis states (its plotted points are not published a
   on their last checkpoint, where that checkpoint's deposit is the final one (its thickness
   at the six layers within a quarter of a cell of the summary's h_stop).
 * With ``--gb-tensile`` (``sweep_inclined_plane_tensile.toml``) the G-B grid with a tensile
-  strength is a third model in the figures above; with ``--tensile-scan``
-  (``sweep_inclined_plane_tensile_scan.toml``) ``ramp_omega_tensile.png`` draws omega
+  strength is a third model in the figures above; with ``--tensile-scan`` (one or more of
+  ``sweep_inclined_plane_tensile_scan.toml``, ``sweep_inclined_plane_tensile_low.toml``,
+  at one gate) ``ramp_omega_tensile.png`` draws omega
   against c_t at the scan's gate opening, with the grids' runs at that gate.
+* With ``--gb-tensile-beside`` (``sweep_inclined_plane_tensile4.toml``) that grid is drawn
+  beside the cohesionless G-B grid in ``ramp_ct<c_t>_h_stop.png``, ``_froude.png`` and
+  ``_omega.png``, the figures above for the two alone.
 * With ``--side-walls`` (``sweep_inclined_plane_side_walls.toml``) ``ramp_side_walls.png``
   draws the deposit, omega, h_stop and the mass past the ramp's end against the side walls'
   drag 2 tan(phi_s) / B.
@@ -82,7 +86,8 @@ def cases(folder: Path) -> list[dict]:
             theta = row.get("ramp.angle_deg") or ramp.get("angle_deg")
             out.append({"row": row, "summary": summary, "folder": folder / "cases" / row["case"],
                         "theta": float(theta),
-                        "h0": _float(row.get("ramp.gate_opening_m")),
+                        # likewise the gate
+                        "h0": _float(row.get("ramp.gate_opening_m") or ramp.get("gate_opening_m")),
                         "I_0": _float(row.get("material.I_0")),
                         "cell_size": cell,
                         "ok": row["status"] == "ok",
@@ -245,6 +250,8 @@ def tensile_scan(scan: list, models: dict, more_gb: list) -> list[dict]:
     for c in pool:
         if c["h0"] is None or abs(c["h0"] - h0) > 1e-9:
             continue
+        if (c["folder"] / "scenario.toml").is_file() and _side_walls(c)[0] > 0.0:
+            continue  # the side-wall sweep's runs with walls
         om, why = omega(c)
         if om is None:
             continue
@@ -254,30 +261,45 @@ def tensile_scan(scan: list, models: dict, more_gb: list) -> list[dict]:
                          "gate_opening_m": h0, "cell_size_m": c["cell_size"],
                          "omega_deg": round(om, 1),
                          "omega_downhill_half_deg": c["summary"].get("omega_downhill_half_deg"),
-                         "h_stop_m": _value(c, "h_stop_m"), "from": why}
+                         "h_stop_m": _value(c, "h_stop_m"),
+                         "h_stop_mean_m": float(np.mean(c["summary"]["h_stop_profile_m"]))
+                         if c["summary"].get("h_stop_profile_m") else None,
+                         "left_ramp_kg_per_m": _float(c["summary"].get("left_ramp_kg_per_m")),
+                         "from": why}
     return [rows[k] for k in sorted(rows)]
 
 
 def fig_tensile_scan(rows: list, path: Path) -> None:
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(6.4, 4.4), dpi=110)
-    ax = fig.add_subplot(111)
+    fig = Figure(figsize=(11.0, 4.4), dpi=100)
+    ax, bx = fig.subplots(1, 2)
     for th, colour in ((29.5, "tab:blue"), (34.0, "tab:orange"), (37.0, "tab:green"),
                        (40.0, "tab:red")):
-        pts = sorted((r["tensile_strength_Pa"], r["omega_deg"]) for r in rows
-                     if r["theta_deg"] == th)
-        if pts:
-            ct, om = np.array(pts).T
-            ax.plot(ct, om, "o-", color=colour, label=f"theta = {th:g} deg")
+        sub = sorted((r for r in rows if r["theta_deg"] == th),
+                     key=lambda r: r["tensile_strength_Pa"])
+        if not sub:
+            continue
+        ct = np.array([r["tensile_strength_Pa"] for r in sub])
+        ax.plot(ct, [r["omega_deg"] for r in sub], "o-", color=colour,
+                label=f"theta = {th:g} deg")
+        mean = [(r["tensile_strength_Pa"], 1e3 * r["h_stop_mean_m"]) for r in sub
+                if r["h_stop_mean_m"] is not None]
+        if mean:
+            bx.plot(*np.array(mean).T, "o-", color=colour,
+                    label=f"theta = {th:g} deg, mean of the six layers")
     ax.axhline(THESIS_OMEGA, color="k", lw=1.0, label="thesis: ~44 deg")
     ax.set_xlabel("tensile strength c_t [Pa]")
     ax.set_ylabel("omega [deg]")
     cells = ", ".join(f"{100 * h:g}" for h in sorted({r["cell_size_m"] for r in rows}))
     ax.set_title(f"G-B deposit's surface angle against c_t, h0 = {rows[0]['gate_opening_m']:g} "
                  f"m, {cells} cm cells\n(thesis sec. 5.3.4; c_t not measured)", fontsize=9)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    bx.set_xlabel("tensile strength c_t [Pa]")
+    bx.set_ylabel("h_stop [mm]")
+    bx.set_title("stopping thickness (the thesis's falls with theta, Fig. 5.6c)", fontsize=9)
+    for a in (ax, bx):
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
 
@@ -370,6 +392,47 @@ def fig_side_walls(rows: list, path: Path) -> None:
     fig.savefig(path)
 
 
+def beside(ct: list, gb: list, gb_omega: list, out: Path) -> dict:
+    """A G-B grid with a tensile strength beside the cohesionless one, in figures of its own
+    (``ramp_ct<c_t>_h_stop.png``, ``_froude.png``, ``_omega.png``) and numbers; ``gb_omega``
+    is the cohesionless (theta, omega) of ``ramp_omega.png`` (grid, ensemble and reruns)."""
+    c_t = _tensile_strength(ct[0])
+    name = f"G-B, c_t = {c_t:g} Pa"
+    pair = {"G-B hypoplastic": gb, name: ct} if gb else {name: ct}
+    fits = {k: froude_fit(v) for k, v in pair.items()}
+    stem = f"ramp_ct{c_t:g}"
+    fig_h_stop(pair, out / f"{stem}_h_stop.png")
+    fig_froude(pair, fits, out / f"{stem}_froude.png")
+    groups = {"G-B hypoplastic": gb_omega,
+              name: [(c["theta"], om) for c in ct if (om := omega(c)[0]) is not None]}
+    fig_omega(groups, out / f"{stem}_omega.png")
+    rows = []
+    for c in sorted(ct, key=lambda c: (c["theta"], c["h0"])):
+        s = c["summary"]
+        row = {"theta_deg": c["theta"], "h0_m": c["h0"], "status": c["row"]["status"],
+               "stop_reason": c["row"].get("stop_reason")}
+        if c["stopped"]:
+            row.update({"h_stop_mm": round(1e3 * s["h_stop_m"], 1),
+                        "h_stop_profile_mm": [round(1e3 * h, 1) for h in s["h_stop_profile_m"]],
+                        "h_std_mm": round(1e3 * s["h_std_m"], 1),
+                        "v_top_m_s": _float(s.get("v_top_m_s")),
+                        "v_runout_m_s": _float(s.get("v_runout_m_s")),
+                        "froude": _float(s.get("froude")),
+                        "h_std_over_h_stop": _float(s.get("h_std_over_h_stop")),
+                        "flow_kind": s.get("flow_kind"), "omega_deg": omega(c)[0],
+                        "omega_downhill_half_deg": _float(s.get("omega_downhill_half_deg")),
+                        "left_ramp_kg_per_m": _float(s.get("left_ramp_kg_per_m")),
+                        "recoveries": len(s.get("recoveries", [])),
+                        "mass_balance_error": _float(s.get("mass_balance_error")),
+                        "wall_s": _float(s.get("wall_s"))})
+        rows.append(row)
+    return {"tensile_strength_Pa": c_t, "froude_fit": fits, "left_out": left_out(ct),
+            "h_stop_middle_mm": {k: {f"{th:g}": [round(1e3 * x, 1) for x in v[:3]] + [v[3]]
+                                     for th, v in by_angle(cs, "h_stop_m").items()}
+                                 for k, cs in pair.items()},
+            "rows": rows}
+
+
 def fig_h_stop(models: dict, path: Path) -> None:
     from matplotlib.figure import Figure
 
@@ -410,7 +473,7 @@ def fig_froude(models: dict, fits: dict, path: Path) -> None:
     fig = Figure(figsize=(6.4, 4.6), dpi=110)
     ax = fig.add_subplot(111)
     sc = None
-    for (name, cs), marker in zip(models.items(), ("^", "o", "s"), strict=False):
+    for (name, cs), marker in zip(models.items(), ("^", "o", "s", "D"), strict=False):
         pts = [(_value(c, "h_std_over_h_stop"), _value(c, "froude"), c["theta"]) for c in cs
                if resolved_deposit(c)]
         pts = [p for p in pts if p[0] is not None and p[1] is not None]
@@ -546,12 +609,18 @@ def main(argv=None) -> int:
                     help="more G-B sweep folders for the omega figure (reruns of grid cases "
                     "with omega in their summary take the place of the grid's)")
     ap.add_argument("--omega-dp", type=Path, nargs="*", default=[])
-    ap.add_argument("--tensile-scan", type=Path, default=None,
+    ap.add_argument("--tensile-scan", type=Path, nargs="*", default=[],
                     help="G-B runs over material.tensile_strength at one gate "
-                    "(sweep_inclined_plane_tensile_scan.toml): omega against c_t")
+                    "(sweep_inclined_plane_tensile_scan.toml, ..._tensile_low.toml): omega "
+                    "against c_t")
     ap.add_argument("--gb-tensile", type=Path, default=None,
                     help="the G-B grid with a tensile strength "
                     "(sweep_inclined_plane_tensile.toml), drawn as a third model")
+    ap.add_argument("--gb-tensile-beside", type=Path, default=None,
+                    help="another G-B grid with a tensile strength "
+                    "(sweep_inclined_plane_tensile4.toml), drawn beside the cohesionless G-B "
+                    "grid in figures of its own: ramp_ct<c_t>_h_stop.png, _froude.png, "
+                    "_omega.png")
     ap.add_argument("--side-walls", type=Path, default=None,
                     help="G-B runs with the ramp's side walls "
                     "(sweep_inclined_plane_side_walls.toml): ramp_side_walls.png")
@@ -620,8 +689,14 @@ def main(argv=None) -> int:
                 for th in sorted({t for t, _ in v})} for k, v in groups.items()}
         numbers["omega_from"] = source
         fig_omega(groups, args.out / "ramp_omega.png")
-    if args.tensile_scan is not None and cases(args.tensile_scan):
-        scan = tensile_scan(cases(args.tensile_scan), models, more["G-B hypoplastic"])
+    if args.gb_tensile_beside is not None and cases(args.gb_tensile_beside):
+        numbers["beside"] = beside(cases(args.gb_tensile_beside), models.get("G-B hypoplastic", []),
+                                   groups.get("G-B hypoplastic", []), args.out)
+    scan_cases = [c for folder in args.tensile_scan for c in cases(folder)]
+    if scan_cases:
+        scan = tensile_scan(scan_cases, models, more["G-B hypoplastic"]
+                            + [f for f in (args.side_walls, args.gb_tensile_beside)
+                               if f is not None])
         numbers["omega_against_tensile_strength"] = scan
         fig_tensile_scan(scan, args.out / "ramp_omega_tensile.png")
     if args.side_walls is not None and cases(args.side_walls):
