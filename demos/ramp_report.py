@@ -341,6 +341,7 @@ def side_wall_rows(cs: list) -> list[dict]:
 
 
 def fig_side_walls(rows: list, path: Path) -> None:
+    from matplotlib import colormaps
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(10.0, 7.4), dpi=100)
@@ -349,7 +350,7 @@ def fig_side_walls(rows: list, path: Path) -> None:
     thetas = sorted({r["theta_deg"] for r in rows})
     ax = axs[0, 0]
     shown = [r for r in rows if r["theta_deg"] == thetas[0]]
-    cmap = __import__("matplotlib").colormaps["viridis"]
+    cmap = colormaps["viridis"]
     top = max(r["drag_per_m"] for r in shown) or 1.0
     for r in shown:
         x = np.linspace(0.0, 1.22, len(r["h_stop_profile_mm"]))

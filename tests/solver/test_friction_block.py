@@ -116,7 +116,7 @@ def test_side_plates_slow_a_sliding_block_by_their_coulomb_force(make_rectangle,
 
 
 def test_side_plates_hold_a_block_their_friction_can_carry(make_rectangle):
-    # tan(30 deg) nu cos(10 deg) SIDE / B = 0.171 against sin(8 deg) = 0.139: it holds
+    # tan(30 deg) nu cos(8 deg) SIDE / B = 0.171 against sin(8 deg) = 0.139: it holds
     ts, xs = _side_slide(make_rectangle, 8.0, 30.0, 0.1)
     assert abs(xs[-1] - xs[0]) < 1e-3
     late = ts > 0.25
