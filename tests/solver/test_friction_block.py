@@ -33,14 +33,15 @@ def _geostatic(theta):
     return stress
 
 
-def _slide(make_rectangle, theta_deg, phi_deg, duration=0.5):
+def _slide(make_rectangle, theta_deg, phi_deg, duration=0.5, stress=None, side_walls=None):
     mesh = make_rectangle(SIDE, SIDE, 0.02)
     model = constitutive.get("linear_elastic", "linear-elastic-verification")
     th = math.radians(theta_deg)
-    s = Solver(mesh, model, void_ratio=1.0, stress=_geostatic(th),
+    s = Solver(mesh, model, void_ratio=1.0, stress=(stress or _geostatic)(th),
                gravity=(G * math.sin(th), -G * math.cos(th)),
                walls=[RigidWall(segment=Wall((-10.0, 0.0), (10.0, 0.0)), name="floor",
-                                friction_deg=phi_deg)])
+                                friction_deg=phi_deg)],
+               side_walls=side_walls)
     ts, xs = [], []
     for _ in s.steps(Stage(name="slide", duration=duration)):
         ts.append(s.t)
@@ -86,21 +87,11 @@ def _free_sides(theta):
 
 
 def _side_slide(make_rectangle, theta_deg, side_deg, spacing, duration=0.5):
+    """The block on a frictionless floor between side plates."""
     from biomassfe.solver.walls import SideWalls
 
-    mesh = make_rectangle(SIDE, SIDE, 0.02)
-    model = constitutive.get("linear_elastic", "linear-elastic-verification")
-    th = math.radians(theta_deg)
-    s = Solver(mesh, model, void_ratio=1.0, stress=_free_sides(th),
-               gravity=(G * math.sin(th), -G * math.cos(th)),
-               walls=[RigidWall(segment=Wall((-10.0, 0.0), (10.0, 0.0)), name="floor",
-                                friction_deg=0.0)],
-               side_walls=SideWalls(side_deg, spacing))
-    ts, xs = [], []
-    for _ in s.steps(Stage(name="slide", duration=duration)):
-        ts.append(s.t)
-        xs.append(np.sum(s.mass * s.x[:, 0]) / s.mass.sum())
-    return np.array(ts), np.array(xs)
+    return _slide(make_rectangle, theta_deg, 0.0, duration, stress=_free_sides,
+                  side_walls=SideWalls(side_deg, spacing))
 
 
 @pytest.mark.parametrize("side_deg, spacing", [(20.0, 0.1), (30.0, 0.2)])
