@@ -534,7 +534,22 @@ def silo(out, figs):
     bx.set_ylabel("y [m]")
     bx.set_title("the residual heap at the end (15 mm cells)")
     bx.legend(fontsize=7, loc="upper left")
+    # the 15 mm silo with a tensile strength (silo_ct<c_t>), where they ran
+    strengths, finals = {}, [(0.0, out / "silo", s)]
+    for g in sorted(out.glob("silo_ct*/summary.json")):
+        c = json.loads(g.read_text())
+        c_t = _resolved(g.parent).get("material", {}).get("tensile_strength", 0.0)
+        if c.get("status") == "ok":
+            strengths[f"{c_t:g} Pa"] = {
+                "heap_angle_deg": c.get("heap_angle_deg"), "q_m_kg_s": c["q_m_kg_s"],
+                "discharged_kg": c["discharged_kg"], "stop_reason": c["stop_reason"]}
+            finals.append((c_t, g.parent, c))
+    figures = [_save(fig, figs / "silo.png")]
+    if len(finals) > 1:
+        figures.append(_silo_heaps(sorted(finals, key=lambda f: f[0]),
+                                   figs / "silo_tensile.png"))
     return {"q_m_kg_s": s["q_m_kg_s"], "stages_kg_s": s["q_m_stages_kg_s"],
+            "with_tensile_strength": strengths,
             "heap_angle_deg": s.get("heap_angle_deg"), "stop_reason": s["stop_reason"],
             "discharged_kg": s["discharged_kg"], "charge_kg": s["charge_kg"],
             "simple_shear_friction_deg": shear,
@@ -543,7 +558,37 @@ def silo(out, figs):
                                             "stop_reason": c["stop_reason"],
                                             "cells": c["cells"], "wall_s": c["wall_s"]}
                      for h, (_, c) in sorted(meshes.items())},
-            "_figures": [_save(fig, figs / "silo.png")]}
+            "_figures": figures}
+
+
+def _silo_heaps(finals, path: Path) -> Path:
+    """The final states of the 15 mm silo without and with a tensile strength, each with the
+    line its heap angle was fitted as, drawn from the top of the heap at the bin wall."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.0 * len(finals), 4.0), dpi=110)
+    for i, (c_t, case, c) in enumerate(finals):
+        ax = fig.add_subplot(1, len(finals), i + 1)
+        x, cells, e = _final_mesh(case)
+        ax.tripcolor(x[:, 0], x[:, 1], cells, facecolors=e, cmap="viridis", vmin=0.4,
+                     vmax=1.4, edgecolors="k", linewidth=0.1)
+        x1 = float(x[:, 0].max())
+        y1 = float(x[x[:, 0] > x1 - 0.01, 1].max())
+        xx = np.array([0.035, x1])
+        ang = c.get("heap_angle_deg")
+        if ang is not None:
+            ax.plot(xx, y1 - (x1 - xx) * np.tan(np.radians(ang)), "r-", lw=1.2,
+                    label=f"fitted {ang:.1f} deg")
+            ax.legend(fontsize=7, loc="upper left")
+        y0 = float(x[:, 1].min())
+        ax.set_ylim(y0 - 0.01, y0 + 0.32)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_title(f"c_t = {c_t:g} Pa: {c['discharged_kg']:.1f} of {c['charge_kg']:.0f} kg out",
+                     fontsize=9)
+    fig.suptitle("the flat silo's residual heap, 15 mm cells (colour: void ratio; thesis: "
+                 "near phi_c = 47.3 deg)", fontsize=9)
+    return _save(fig, path)
 
 
 def _curves(out, figs, name, key, label, title, fname):
