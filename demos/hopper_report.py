@@ -538,12 +538,17 @@ def silo(out, figs):
     strengths, finals = {}, [(0.0, out / "silo", s)]
     for g in sorted(out.glob("silo_ct*/summary.json")):
         c = json.loads(g.read_text())
-        c_t = _resolved(g.parent).get("material", {}).get("tensile_strength", 0.0)
+        sc = _resolved(g.parent)
+        c_t = sc.get("material", {}).get("tensile_strength", 0.0)
+        h = sc.get("hopper", {}).get("cell_size")
         if c.get("status") == "ok":
-            strengths[f"{c_t:g} Pa"] = {
+            strengths[g.parent.name] = {
+                "tensile_strength_Pa": c_t, "cell_size_m": h,
                 "heap_angle_deg": c.get("heap_angle_deg"), "q_m_kg_s": c["q_m_kg_s"],
-                "discharged_kg": c["discharged_kg"], "stop_reason": c["stop_reason"]}
-            finals.append((c_t, g.parent, c))
+                "discharged_kg": c["discharged_kg"], "stop_reason": c["stop_reason"],
+                "wall_s": c["wall_s"]}
+            if h == 0.015:  # the figure: the silo's own mesh
+                finals.append((c_t, g.parent, c))
     figures = [_save(fig, figs / "silo.png")]
     if len(finals) > 1:
         figures.append(_silo_heaps(sorted(finals, key=lambda f: f[0]),

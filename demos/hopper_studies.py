@@ -38,6 +38,10 @@ STUDIES = {
     "silo_ct25": ("run", "flat_silo.toml", ["material.tensile_strength=25.0"]),
     # the strength that stands the inclined plane's deposit at 44 deg (docs/inclined_plane.md)
     "silo_ct4": ("run", "flat_silo.toml", ["material.tensile_strength=4.0"]),
+    "silo_ct4_h20": ("run", "flat_silo.toml", ["material.tensile_strength=4.0",
+                                               "hopper.cell_size=0.02"]),
+    "silo_ct4_h10": ("run", "flat_silo.toml", ["material.tensile_strength=4.0",
+                                               "hopper.cell_size=0.01"]),
     "packing": ("sweep", "sweep_packing.toml"),
     "fill_mass": ("sweep", "sweep_fill_mass.toml"),
     "fill_mass_widths": ("sweep", "sweep_fill_mass_widths.toml"),
