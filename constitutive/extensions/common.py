@@ -185,6 +185,18 @@ class ExtendedModel(MaterialModel):
     def _base_update(self, state: State, D, W, dt: float) -> UpdateResult:
         return self.base.update(state, D, W, dt)
 
+    # -- the base's switches -----------------------------------------------------------------
+    @property
+    def densest_limit(self) -> bool:
+        """The base's densest-state limit (``Hypoplastic.densest_limit``, ``DPMuI``'s), which
+        a flow of a loose charge switches on: a mechanism on top does not take it away."""
+        return bool(getattr(self.base, "densest_limit", False))
+
+    @densest_limit.setter
+    def densest_limit(self, on: bool) -> None:
+        if hasattr(self.base, "densest_limit"):
+            self.base.densest_limit = bool(on)
+
     def _check(self, state: State) -> None:
         check_finite(self.name, state)
 

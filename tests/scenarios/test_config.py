@@ -150,6 +150,22 @@ def test_a_tensile_strength_runs_the_model_on_the_shifted_stress(tmp_path):
         mat.model.wave_speed(free)
 
 
+@pytest.mark.parametrize("sets", [[], ["material.model=dp_mu_i", "material.params=pine-dp-mu-i",
+                                         "ramp.initial_density=242"]])
+def test_a_tensile_strength_keeps_the_densest_limit_of_a_loose_charge(tmp_path, sets):
+    """A flow of a charge looser than e_d0 switches the model's densest-state limit on; the
+    cohesion extension wrapping the model must pass the switch to the base (a run with a
+    strength once compacted points to e = 0.06 under tens of pascals without it)."""
+    from biomassfe.scenarios.ramp import RampFlow
+
+    for c_t in (0.0, 4.0):
+        sc = config.load(DEMOS / "inclined_plane.toml",
+                         sets + [f"material.tensile_strength={c_t!r}", "ramp.cell_size=0.08"])
+        model = RampFlow(sc).material.model
+        base = getattr(model, "base", model)
+        assert base.densest_limit is True and model.densest_limit is True, (sets, c_t)
+
+
 def test_params_from_a_fitted_file_relative_to_the_scenario(tmp_path):
     (tmp_path / "fit").mkdir()
     (tmp_path / "fit" / "fitted.toml").write_text(
