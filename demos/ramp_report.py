@@ -37,7 +37,8 @@ and draws, beside what the thesis states (its plotted points are not published a
   against c_t at the scan's gate opening, with the grids' runs at that gate.
 * With ``--gb-tensile-beside`` (``sweep_inclined_plane_tensile4.toml``) that grid is drawn
   beside the cohesionless G-B grid in ``ramp_ct<c_t>_h_stop.png``, ``_froude.png`` and
-  ``_omega.png``, the figures above for the two alone.
+  ``_omega.png``, the figures above for the two alone; ``--dp-tensile-beside``
+  (``sweep_inclined_plane_dp_tensile4.toml``) likewise for DP-mu(I), ``ramp_dp_ct<c_t>_*.png``.
 * With ``--side-walls`` (``sweep_inclined_plane_side_walls.toml``) ``ramp_side_walls.png``
   draws the deposit, omega, h_stop and the mass past the ramp's end against the side walls'
   drag 2 tan(phi_s) / B.
@@ -393,18 +394,20 @@ def fig_side_walls(rows: list, path: Path) -> None:
     fig.savefig(path)
 
 
-def beside(ct: list, gb: list, gb_omega: list, out: Path) -> dict:
-    """A G-B grid with a tensile strength beside the cohesionless one, in figures of its own
-    (``ramp_ct<c_t>_h_stop.png``, ``_froude.png``, ``_omega.png``) and numbers; ``gb_omega``
-    is the cohesionless (theta, omega) of ``ramp_omega.png`` (grid, ensemble and reruns)."""
+def beside(ct: list, gb: list, gb_omega: list, out: Path, model: str = "G-B hypoplastic",
+           short: str = "G-B", prefix: str = "ramp") -> dict:
+    """A grid with a tensile strength beside the same model's cohesionless one, in figures of
+    its own (``<prefix>_ct<c_t>_h_stop.png``, ``_froude.png``, ``_omega.png``) and numbers;
+    ``gb_omega`` is the cohesionless (theta, omega) of ``ramp_omega.png`` (grid, ensemble and
+    reruns) of ``model``."""
     c_t = _tensile_strength(ct[0])
-    name = f"G-B, c_t = {c_t:g} Pa"
-    pair = {"G-B hypoplastic": gb, name: ct} if gb else {name: ct}
+    name = f"{short}, c_t = {c_t:g} Pa"
+    pair = {model: gb, name: ct} if gb else {name: ct}
     fits = {k: froude_fit(v) for k, v in pair.items()}
-    stem = f"ramp_ct{c_t:g}"
+    stem = f"{prefix}_ct{c_t:g}"
     fig_h_stop(pair, out / f"{stem}_h_stop.png")
     fig_froude(pair, fits, out / f"{stem}_froude.png")
-    groups = {"G-B hypoplastic": gb_omega,
+    groups = {model: gb_omega,
               name: [(c["theta"], om) for c in ct if (om := omega(c)[0]) is not None]}
     fig_omega(groups, out / f"{stem}_omega.png")
     rows = []
@@ -622,6 +625,10 @@ def main(argv=None) -> int:
                     "(sweep_inclined_plane_tensile4.toml), drawn beside the cohesionless G-B "
                     "grid in figures of its own: ramp_ct<c_t>_h_stop.png, _froude.png, "
                     "_omega.png")
+    ap.add_argument("--dp-tensile-beside", type=Path, default=None,
+                    help="DP-mu(I)'s grid with a tensile strength "
+                    "(sweep_inclined_plane_dp_tensile4.toml) beside its cohesionless grid: "
+                    "ramp_dp_ct<c_t>_h_stop.png, _froude.png, _omega.png")
     ap.add_argument("--side-walls", type=Path, default=None,
                     help="G-B runs with the ramp's side walls "
                     "(sweep_inclined_plane_side_walls.toml): ramp_side_walls.png")
@@ -693,6 +700,10 @@ def main(argv=None) -> int:
     if args.gb_tensile_beside is not None and cases(args.gb_tensile_beside):
         numbers["beside"] = beside(cases(args.gb_tensile_beside), models.get("G-B hypoplastic", []),
                                    groups.get("G-B hypoplastic", []), args.out)
+    if args.dp_tensile_beside is not None and cases(args.dp_tensile_beside):
+        numbers["beside_dp"] = beside(cases(args.dp_tensile_beside), models.get("DP-mu(I)", []),
+                                      groups.get("DP-mu(I)", []), args.out, model="DP-mu(I)",
+                                      short="DP-mu(I)", prefix="ramp_dp")
     scan_cases = [c for folder in args.tensile_scan for c in cases(folder)]
     if scan_cases:
         scan = tensile_scan(scan_cases, models, more["G-B hypoplastic"]
