@@ -620,15 +620,13 @@ def main(argv=None) -> int:
     ap.add_argument("--gb-tensile", type=Path, default=None,
                     help="the G-B grid with a tensile strength "
                     "(sweep_inclined_plane_tensile.toml), drawn as a third model")
-    ap.add_argument("--gb-tensile-beside", type=Path, default=None,
-                    help="another G-B grid with a tensile strength "
-                    "(sweep_inclined_plane_tensile4.toml), drawn beside the cohesionless G-B "
-                    "grid in figures of its own: ramp_ct<c_t>_h_stop.png, _froude.png, "
-                    "_omega.png")
-    ap.add_argument("--dp-tensile-beside", type=Path, default=None,
-                    help="DP-mu(I)'s grid with a tensile strength "
-                    "(sweep_inclined_plane_dp_tensile4.toml) beside its cohesionless grid: "
-                    "ramp_dp_ct<c_t>_h_stop.png, _froude.png, _omega.png")
+    for flag, what, sweep, stem in (
+            ("--gb-tensile-beside", "another G-B grid", "tensile4", "ramp"),
+            ("--dp-tensile-beside", "DP-mu(I)'s grid", "dp_tensile4", "ramp_dp")):
+        ap.add_argument(flag, type=Path, default=None,
+                        help=f"{what} with a tensile strength (sweep_inclined_plane_{sweep}"
+                        ".toml), drawn beside its cohesionless grid in figures of its own: "
+                        f"{stem}_ct<c_t>_h_stop.png, _froude.png, _omega.png")
     ap.add_argument("--side-walls", type=Path, default=None,
                     help="G-B runs with the ramp's side walls "
                     "(sweep_inclined_plane_side_walls.toml): ramp_side_walls.png")
