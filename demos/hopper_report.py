@@ -512,14 +512,8 @@ def silo(out, figs):
     ax.set_title("flat silo, W = 70 mm, 28 kg (thesis Fig. 3.3c)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    x, cells, e = _final_mesh(out / "silo")
-    tp = bx.tripcolor(x[:, 0], x[:, 1], cells, facecolors=e, cmap="viridis", vmin=0.4,
-                      vmax=1.4, edgecolors="k", linewidth=0.1)
+    tp, x, x1, y1, y0 = _heap_panel(bx, out / "silo")
     fig.colorbar(tp, ax=bx, label="void ratio e")
-    # each slope drawn down from the top of the heap at the bin wall
-    x1 = float(x[:, 0].max())
-    y1 = float(x[x[:, 0] > x1 - 0.01, 1].max())
-    y0 = float(x[:, 1].min())
     xx = np.array([0.5 * 0.07, x1])
     measured = ([(s["heap_angle_deg"], "k-", "measured")]
                 if s.get("heap_angle_deg") is not None else [])
@@ -566,6 +560,18 @@ def silo(out, figs):
             "_figures": figures}
 
 
+def _heap_panel(ax, case: Path):
+    """A silo run's final cells coloured by void ratio on ``ax``; returns the mappable, the
+    points, and where a heap line starts: the top of the heap at the bin wall (x1, y1), and
+    the floor y0."""
+    x, cells, e = _final_mesh(case)
+    tp = ax.tripcolor(x[:, 0], x[:, 1], cells, facecolors=e, cmap="viridis", vmin=0.4,
+                      vmax=1.4, edgecolors="k", linewidth=0.1)
+    x1 = float(x[:, 0].max())
+    y1 = float(x[x[:, 0] > x1 - 0.01, 1].max())
+    return tp, x, x1, y1, float(x[:, 1].min())
+
+
 def _silo_heaps(finals, path: Path) -> Path:
     """The final states of the 15 mm silo without and with a tensile strength, each with the
     line its heap angle was fitted as, drawn from the top of the heap at the bin wall."""
@@ -574,18 +580,13 @@ def _silo_heaps(finals, path: Path) -> Path:
     fig = Figure(figsize=(4.0 * len(finals), 4.0), dpi=110)
     for i, (c_t, case, c) in enumerate(finals):
         ax = fig.add_subplot(1, len(finals), i + 1)
-        x, cells, e = _final_mesh(case)
-        ax.tripcolor(x[:, 0], x[:, 1], cells, facecolors=e, cmap="viridis", vmin=0.4,
-                     vmax=1.4, edgecolors="k", linewidth=0.1)
-        x1 = float(x[:, 0].max())
-        y1 = float(x[x[:, 0] > x1 - 0.01, 1].max())
+        _, _, x1, y1, y0 = _heap_panel(ax, case)
         xx = np.array([0.035, x1])
         ang = c.get("heap_angle_deg")
         if ang is not None:
             ax.plot(xx, y1 - (x1 - xx) * np.tan(np.radians(ang)), "r-", lw=1.2,
                     label=f"fitted {ang:.1f} deg")
             ax.legend(fontsize=7, loc="upper left")
-        y0 = float(x[:, 1].min())
         ax.set_ylim(y0 - 0.01, y0 + 0.32)
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
