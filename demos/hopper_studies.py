@@ -67,8 +67,8 @@ STUDIES = {
     "wcr_24.4_ct15_out5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=15.0",
                                                           "hopper.outlet_refinement=0.3333"],
                            5e-4, 0.012, 0.03),
-    # c_t = 25 Pa on 5 mm outlet cells (where c_t = 15 Pa's W_cr has converged to 4 %), at
-    # the three half angles of Fig. 3.6b
+    # c_t = 25 Pa on 5 mm outlet cells (where c_t = 15 Pa's W_cr is within 9 % of its value
+    # on 2.5 mm cells), at the three half angles of Fig. 3.6b
     **{f"wcr_{mu:g}_ct25_out5": ("wcr", "arching_hopper.toml",
                                  ["material.tensile_strength=25.0",
                                   "hopper.outlet_refinement=0.3333",
