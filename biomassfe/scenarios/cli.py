@@ -175,10 +175,12 @@ def _wcr(args) -> int:
     from mpi4py import MPI
 
     if MPI.COMM_WORLD.rank == 0:
+        from .wcr import _error_text
+
         ext = s["w_cr_extrapolated_m"]
         print(f"W_cr = {1e3 * s['w_cr_m']:.2f} +- {1e3 * s['w_cr_tolerance_m']:.2f} mm "
-              f"(dichotomy)" + ("" if ext is None else f"; {1e3 * ext:.2f} +- "
-                                f"{1e3 * s['w_cr_extrapolated_stderr_m']:.2f} mm (q_m-W "
+              f"(dichotomy)" + ("" if ext is None else f"; {1e3 * ext:.2f} mm "
+                                f"{_error_text(s['w_cr_extrapolated_stderr_m'])} (q_m-W "
                                 "line)") + f"; {len(s['runs'])} runs, {s['wall_s']:.0f} s; "
               f"{args.out}/summary.json")
     return 0

@@ -331,7 +331,8 @@ def critical_width_by_extrapolation(W, q) -> tuple[float, float]:
         covariance (residual variance, n - 2 degrees of freedom); NaN for 2 points.
 
     Raises:
-        ValueError: fewer than 2 points, all W equal, or a slope <= 0 (no intercept).
+        ValueError: fewer than 2 points, all W equal, a slope <= 0 (no intercept) or an
+            intercept at W <= 0 (the points do not fall towards a critical width).
     """
     W = np.asarray(W, dtype=float).ravel()
     q = np.asarray(q, dtype=float).ravel()
@@ -349,6 +350,9 @@ def critical_width_by_extrapolation(W, q) -> tuple[float, float]:
         raise ValueError(f"the q-W line must rise with W to cross the W axis; slope = "
                          f"{beta:g} kg/s/m")
     w_cr = float(-alpha / beta)
+    if not w_cr > 0.0:
+        raise ValueError(f"the q-W line meets the W axis at W = {1e3 * w_cr:.2f} mm, not above "
+                         "zero: the rates do not fall towards a critical width")
     if W.size == 2:
         return w_cr, math.nan
     res = q - X @ np.array([alpha, beta])

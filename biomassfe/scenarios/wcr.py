@@ -41,6 +41,13 @@ from . import config
 from .config import ScenarioError
 
 
+def _error_text(err: float | None) -> str:
+    """'+- 1.23 mm' for a standard error [m]; a line through two points has none."""
+    if err is None or not np.isfinite(err):
+        return "(a line through two points: no error estimate)"
+    return f"+- {1e3 * err:.2f} mm"
+
+
 def _runs_dir(out: Path, width: float, tag: str) -> Path:
     return out / "runs" / f"{tag}_W{1e3 * width:.3f}mm"
 
@@ -177,7 +184,7 @@ def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
             w_ext, w_err = critical_width_by_extrapolation(
                 np.array([r["width_m"] for r in flowing]),
                 np.array([r["q_m_kg_s"] for r in flowing]))
-            say(f"[wcr] extrapolated: W_cr = {1e3 * w_ext:.2f} +- {1e3 * w_err:.2f} mm")
+            say(f"[wcr] extrapolated: W_cr = {1e3 * w_ext:.2f} mm " + _error_text(w_err))
         except ValueError as exc:
             note = f"no extrapolation: {exc}"
     else:
@@ -198,9 +205,9 @@ def critical_width(path: str | Path, out: str | Path, *, tol: float = 5e-4,
 
         rho0 = runs[0]["initial_density_kg_m3"]
         length = c_t / (rho0 * G)
-        say(f"[wcr] W_cr = {w_cr / length:.2f} c_t / (rho_0 g) = {1e3 * length:.2f} mm, the "
-            f"length the tensile strength c_t = {c_t:g} Pa gives an arch, and "
-            f"{w_cr / h_out:.2f} outlet cells of {1e3 * h_out:.2f} mm")
+        say(f"[wcr] W_cr = {1e3 * w_cr:.2f} mm = {w_cr / length:.2f} c_t / (rho_0 g), with "
+            f"c_t / (rho_0 g) = {1e3 * length:.2f} mm the length the tensile strength c_t = "
+            f"{c_t:g} Pa gives an arch; {w_cr / h_out:.2f} outlet cells of {1e3 * h_out:.2f} mm")
     else:
         say(f"[wcr] W_cr = {w_cr / h_out:.2f} outlet cells of {1e3 * h_out:.2f} mm: it follows "
             f"the mesh at the outlet (a cohesionless bulk has no length to set it; "

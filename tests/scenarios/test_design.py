@@ -126,6 +126,10 @@ def test_critical_width_by_extrapolation():
         D.critical_width_by_extrapolation([0.03], [1.0])
     with pytest.raises(ValueError, match="slope"):
         D.critical_width_by_extrapolation([0.03, 0.04], [2.0, 1.0])
+    # rates that rise too slowly to fall to zero above W = 0 give no critical width
+    # (18.7 and 23.3 mm at 0.59 and 0.69 kg/s: the line meets the axis at -8.7 mm)
+    with pytest.raises(ValueError, match="not above zero"):
+        D.critical_width_by_extrapolation([0.01867, 0.02333], [0.590, 0.691])
 
 
 def test_dichotomy_converges_within_tol():

@@ -280,7 +280,8 @@ def test_wcr_dichotomy_and_extrapolation_logic(tmp_path, monkeypatch):
     s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w1", tol=5e-4,
                            overrides=["material.tensile_strength=20.0"], say=said.append)
     assert s["cohesive_length_m"] == pytest.approx(20.0 / (200.0 * 9.81))
-    assert any("c_t = 20 Pa" in line and "10.19 mm" in line for line in said), said
+    assert any("c_t = 20 Pa" in line and "10.19 mm" in line
+               and f"W_cr = {1e3 * s['w_cr_m']:.2f} mm = " in line for line in said), said
     # a first guess that flows: the bracket is widened down to an arching width
     s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w2", tol=5e-4,
                            low=0.03, high=0.05)
@@ -306,6 +307,28 @@ def test_wcr_reports_an_arching_width_above_the_dichotomy(tmp_path, monkeypatch)
     assert not s["monotonic"]
     assert s["widest_arching_m"] == pytest.approx(1.5 * s["w_cr_m"], rel=1e-12)
     assert all(not r["arching"] for r in s["runs"] if r["width_m"] > s["widest_arching_m"])
+
+
+def test_wcr_gives_no_extrapolation_where_the_line_misses_a_positive_width(tmp_path,
+                                                                         monkeypatch):
+    """Slow, intermittent flows just above W_cr can rise so little with W that their line
+    meets the W axis below zero: that is no critical width, and the summary says so."""
+    from biomassfe.scenarios import wcr
+
+    def one(sc_data, source, overrides, width, out, tag, comm, decided):
+        arch = width < 0.0205
+        return {"width_m": width, "status": "ok", "arching": arch,
+                "q_m_kg_s": 1e-4 if arch else 0.5 + 10.0 * width,
+                "folder": str(out), "role": tag, "initial_density_kg_m3": 200.0}
+
+    monkeypatch.setattr(wcr, "_one", one)
+    said = []
+    s = wcr.critical_width(DEMOS / "arching_hopper.toml", tmp_path / "w", tol=5e-4,
+                           say=said.append)
+    assert abs(s["w_cr_m"] - 0.0205) <= 5e-4 + 1e-12
+    assert s["w_cr_extrapolated_m"] is None and s["w_cr_extrapolated_stderr_m"] is None
+    assert "not above zero" in s["extrapolation_note"]
+    assert not any("extrapolated: W_cr" in line for line in said), said
 
 
 def test_ctrl_c_keeps_the_last_checkpoint_and_the_run_resumes(tmp_path, monkeypatch):
