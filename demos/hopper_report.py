@@ -316,6 +316,50 @@ TENSILE_SEARCHES = (("wcr_24.4", 0.0, 0.015, 24.4), ("wcr_24.4_out7.5", 0.0, 0.0
                     ("wcr_36_ct25_out5", 25.0, 0.005, 36.0))
 
 
+def _wcr_against_strength(ax, res: dict) -> None:
+    """W_cr against c_t at mu = 24.4 deg, per outlet cell size, beside the thesis's 20.5 +-
+    0.5 mm (Fig. 3.4); where the cells are no larger than every point's cohesive length
+    c_t / (rho_0 g) and there are three strengths or more, the least-squares line and the
+    strength at which it gives 20.5 mm (stored in ``res["wcr_against_c_t"]``)."""
+    pts = {}
+    for name, r in res.items():
+        if r["mu_deg"] == 24.4 and r["tensile_strength_Pa"] > 0.0:
+            pts.setdefault(r["outlet_cell_m"], []).append((r["tensile_strength_Pa"], r))
+    ax.axhspan(20.0, 21.0, color="r", alpha=0.15, label="thesis 20.5 +- 0.5 mm")
+    marks = {0.0075: "s", 0.005: "o", 0.0025: "^"}
+    fits = {}
+    for cell in sorted(pts, reverse=True):
+        ps = sorted(pts[cell], key=lambda t: t[0])
+        c = np.array([t[0] for t in ps])
+        w = np.array([1e3 * t[1]["w_cr_m"] for t in ps])
+        tol = np.array([1e3 * t[1]["tol_m"] for t in ps])
+        line = ax.errorbar(c, w, yerr=tol, fmt=marks.get(cell, "d") + "-", ms=6, capsize=3,
+                           label=f"dichotomy, {1e3 * cell:g} mm outlet cells")
+        ext = [(t[0], 1e3 * t[1]["w_cr_extrapolated_m"]) for t in ps
+               if t[1]["w_cr_extrapolated_m"] is not None]
+        if ext:
+            ax.plot(*zip(*ext, strict=True), marks.get(cell, "d"), mfc="none", ms=9,
+                    color=line[0].get_color(), label=f"q_m-W line, {1e3 * cell:g} mm cells")
+        resolved = cell <= min(t[1]["cohesive_length_m"] or 0.0 for t in ps)
+        if c.size >= 3 and resolved:
+            slope, icpt = np.polyfit(c, w, 1)
+            cc = np.array([0.0, 1.05 * c.max()])
+            ax.plot(cc, icpt + slope * cc, ":", color=line[0].get_color(),
+                    label=f"line, {1e3 * cell:g} mm cells: 20.5 mm at "
+                          f"{(20.5 - icpt) / slope:.1f} Pa")
+            fits[f"{cell:g}"] = {"slope_mm_per_Pa": float(slope), "intercept_mm": float(icpt),
+                                 "c_t_for_20.5_mm_Pa": float((20.5 - icpt) / slope),
+                                 "points": len(c)}
+    res["wcr_against_c_t"] = fits
+    ax.set_xlabel("tensile strength c_t [Pa]")
+    ax.set_ylabel("W_cr [mm]")
+    ax.set_xlim(0.0, None)
+    ax.set_ylim(0.0, None)
+    ax.set_title("W_cr against the strength, mu = 24.4 deg (Fig. 3.4)", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.grid(alpha=0.3)
+
+
 def _cohesive_length(folder: Path, c_t: float) -> float | None:
     """c_t / (rho_0 g) from the charging density of a search's first run (for a search
     written before ``biomassfe wcr`` recorded it)."""
@@ -354,8 +398,9 @@ def tensile_strength(out, figs):
         return None
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(14.0, 4.8), dpi=120)
-    ax, bx, cx = (fig.add_subplot(1, 3, k) for k in (1, 2, 3))
+    fig = Figure(figsize=(18.5, 4.8), dpi=120)
+    ax, bx, cx, dx = (fig.add_subplot(1, 4, k) for k in (1, 2, 3, 4))
+    _wcr_against_strength(dx, res)
     for k, (_label, s, runs) in enumerate(rows):
         w = np.array([1e3 * r["width_m"] for r in runs])
         a = np.array([r["arching"] for r in runs])

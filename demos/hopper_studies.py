@@ -77,8 +77,8 @@ STUDIES = {
     "wcr_24.4_ct21_out5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=21.0",
                                                           "hopper.outlet_refinement=0.3333"],
                            5e-4, 0.014, 0.03, [0.03, 0.04, 0.05]),
-    # the strength the thesis's 20.5 mm implies by interpolation between 15 and 21 Pa (a fit
-    # to the result, run to test the interpolation; not a value for the shipped set)
+    # 19 and 21 Pa between 15 and 25 Pa: W_cr against c_t on 5 mm cells, whose line gives the
+    # strength of the thesis's 20.5 mm (a fit to that result; not a value for the shipped set)
     "wcr_24.4_ct19_out5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=19.0",
                                                           "hopper.outlet_refinement=0.3333"],
                            5e-4, 0.014, 0.03),
