@@ -322,7 +322,7 @@ def _wcr_against_strength(ax, res: dict) -> None:
     c_t / (rho_0 g) and there are three strengths or more, the least-squares line and the
     strength at which it gives 20.5 mm (stored in ``res["wcr_against_c_t"]``)."""
     pts = {}
-    for name, r in res.items():
+    for r in res.values():
         if r["mu_deg"] == 24.4 and r["tensile_strength_Pa"] > 0.0:
             pts.setdefault(r["outlet_cell_m"], []).append((r["tensile_strength_Pa"], r))
     ax.axhspan(20.0, 21.0, color="r", alpha=0.15, label="thesis 20.5 +- 0.5 mm")
