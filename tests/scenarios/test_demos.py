@@ -41,3 +41,25 @@ def test_studies_script_knows_its_studies_and_refuses_unknown_ones(tmp_path, cap
     for name, (_kind, file, *_) in studies.STUDIES.items():
         assert (ROOT / "demos" / "scenarios" / file).is_file(), name
     assert studies.main(["--out", str(tmp_path), "--only", "nosuch"]) == 2
+
+
+def test_report_fits_w_cr_against_the_strength_only_on_resolved_cells():
+    """W_cr against c_t (docs/hopper.md, section 4b): the line through the searches on cells
+    no larger than their cohesive length gives the strength of the thesis's 20.5 mm; cells
+    above that length (a draw there) get no line."""
+    from matplotlib.figure import Figure
+
+    report = _module("hopper_report")
+    res = {}
+    for c_t in (15.0, 19.0, 21.0, 25.0):  # W_cr = 1.2 mm/Pa c_t - 5 mm on 5 mm cells
+        res[f"a{c_t:g}"] = {"tensile_strength_Pa": c_t, "outlet_cell_m": 0.005, "mu_deg": 24.4,
+                            "w_cr_m": 1e-3 * (1.2 * c_t - 5.0), "tol_m": 3e-4,
+                            "w_cr_extrapolated_m": None,
+                            "cohesive_length_m": c_t / (241.6 * 9.81)}
+        res[f"b{c_t:g}"] = dict(res[f"a{c_t:g}"], outlet_cell_m=0.0075)
+    res["mu30"] = dict(res["a25"], mu_deg=30.0, w_cr_m=0.032)
+    report._wcr_against_strength(Figure().add_subplot(), res)
+    fits = res["wcr_against_c_t"]
+    assert list(fits) == ["0.005"]  # 7.5 mm cells exceed 15 Pa's 6.3 mm length
+    assert fits["0.005"]["points"] == 4
+    assert fits["0.005"]["c_t_for_20.5_mm_Pa"] == pytest.approx(25.5 / 1.2, rel=1e-9)
