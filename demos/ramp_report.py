@@ -283,7 +283,12 @@ def fig_tensile_scan(rows: list, path: Path) -> None:
             continue
         ct = np.array([r["tensile_strength_Pa"] for r in sub])
         ax.plot(ct, [r["omega_deg"] for r in sub], "o-", color=colour,
-                label=f"theta = {th:g} deg")
+                label=f"theta = {th:g} deg, close to the end")
+        half = [(r["tensile_strength_Pa"], r["omega_downhill_half_deg"]) for r in sub
+                if r["omega_downhill_half_deg"] is not None]
+        if half:
+            ax.plot(*np.array(half).T, "s--", mfc="none", color=colour,
+                    label=f"theta = {th:g} deg, downhill half")
         mean = [(r["tensile_strength_Pa"], 1e3 * r["h_stop_mean_m"]) for r in sub
                 if r["h_stop_mean_m"] is not None]
         if mean:
@@ -298,8 +303,9 @@ def fig_tensile_scan(rows: list, path: Path) -> None:
     bx.set_xlabel("tensile strength c_t [Pa]")
     bx.set_ylabel("h_stop [mm]")
     bx.set_title("stopping thickness (the thesis's falls with theta, Fig. 5.6c)", fontsize=9)
+    ax.legend(fontsize=7, ncol=2)
+    bx.legend(fontsize=8)
     for a in (ax, bx):
-        a.legend(fontsize=8)
         a.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
