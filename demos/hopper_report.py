@@ -393,7 +393,8 @@ def tensile_strength(out, figs):
     series = {name: {c["_scenario"]["hopper"]["outlet_width"]: c["q_m_kg_s"]
                      for c in _ok(_cases(out / name))}
               for name in ("outlet_width", "outlet_width_air", "outlet_width_tensile",
-                           "outlet_width_tensile_air")}
+                           "outlet_width_tensile_air", "outlet_width_tensile21",
+                           "outlet_width_tensile21_air")}
     if not rows and not cases and not series["outlet_width_tensile"]:
         return None
     from matplotlib.figure import Figure
@@ -426,7 +427,9 @@ def tensile_strength(out, figs):
     styles = {"outlet_width": ("bo", "dry, cohesionless (the thesis's model)"),
               "outlet_width_air": ("gs", "pore air, cohesionless"),
               "outlet_width_tensile": ("m^", "dry, c_t = 17 Pa"),
-              "outlet_width_tensile_air": ("kv", "pore air, c_t = 17 Pa")}
+              "outlet_width_tensile_air": ("kv", "pore air, c_t = 17 Pa"),
+              "outlet_width_tensile21": ("c<", "dry, c_t = 21 Pa (W_cr = 20.5 mm)"),
+              "outlet_width_tensile21_air": ("r>", "pore air, c_t = 21 Pa")}
     for name, pts in series.items():
         if not pts:
             continue

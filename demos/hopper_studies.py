@@ -89,6 +89,10 @@ STUDIES = {
     "outlet_width_tensile": ("sweep", "sweep_outlet_width_tensile.toml"),
     "mesh_tensile": ("sweep", "sweep_mesh_tensile.toml"),
     "outlet_width_tensile_air": ("sweep", "sweep_outlet_width_tensile_air.toml"),
+    # the strength of the thesis's W_cr (21 Pa, fitted in section 4b) on the rate, dry and
+    # with the pore air
+    "outlet_width_tensile21": ("sweep", "sweep_outlet_width_tensile21.toml"),
+    "outlet_width_tensile21_air": ("sweep", "sweep_outlet_width_tensile21_air.toml"),
     # the air in the pores (biomassfe.solver.pore_air), left out of the thesis's models
     "outlet_width_air": ("sweep", "sweep_outlet_width_air.toml"),
     "mesh_air": ("sweep", "sweep_mesh_air.toml"),
