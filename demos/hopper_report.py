@@ -311,6 +311,8 @@ TENSILE_SEARCHES = (("wcr_24.4", 0.0, 0.015, 24.4), ("wcr_24.4_out7.5", 0.0, 0.0
                     ("wcr_24.4_ct15_out2.5", 15.0, 0.0025, 24.4),
                     ("wcr_24.4_ct19_out5", 19.0, 0.005, 24.4),
                     ("wcr_24.4_ct21_out5", 21.0, 0.005, 24.4),
+                    ("wcr_30_ct21_out5", 21.0, 0.005, 30.0),
+                    ("wcr_36_ct21_out5", 21.0, 0.005, 36.0),
                     ("wcr_24.4_ct25_out5", 25.0, 0.005, 24.4),
                     ("wcr_30_ct25_out5", 25.0, 0.005, 30.0),
                     ("wcr_36_ct25_out5", 25.0, 0.005, 36.0))
@@ -358,6 +360,47 @@ def _wcr_against_strength(ax, res: dict) -> None:
     ax.set_title("W_cr against the strength, mu = 24.4 deg (Fig. 3.4)", fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
     ax.grid(alpha=0.3)
+
+
+def _wcr_against_half_angle(out: Path, searches: list[dict]):
+    """W_cr against the half angle (thesis Fig. 3.6b) per tensile strength on 5 mm outlet
+    cells, beside the cohesionless searches on the thesis's mesh; None with fewer than two
+    half angles for every strength."""
+    series = {}
+    for r in searches:
+        if r["outlet_cell_m"] == 0.005 and r["tensile_strength_Pa"] > 0.0:
+            series.setdefault(r["tensile_strength_Pa"], []).append(r)
+    cohesionless = [(mu, _wcr(out, name)) for name, mu in
+                    (("wcr_24.4", 24.4), ("wcr_30", 30.0), ("wcr_36", 36.0))]
+    cohesionless = [(mu, s) for mu, s in cohesionless if s is not None]
+    series = {c: sorted(v, key=lambda r: r["mu_deg"]) for c, v in series.items()
+              if len({r["mu_deg"] for r in v}) >= 2}
+    if not series:
+        return None
+    fig, ax = _fig()
+    for c_t in sorted(series):
+        v = series[c_t]
+        mu = [r["mu_deg"] for r in v]
+        line = ax.errorbar(mu, [1e3 * r["w_cr_m"] for r in v],
+                           yerr=[1e3 * r["tol_m"] for r in v], fmt="o-", capsize=3,
+                           label=f"c_t = {c_t:g} Pa, 5 mm outlet cells (dichotomy)")
+        ext = [(r["mu_deg"], 1e3 * r["w_cr_extrapolated_m"]) for r in v
+               if r["w_cr_extrapolated_m"] is not None]
+        if ext:
+            ax.plot(*zip(*ext, strict=True), "d", mfc="none", color=line[0].get_color(),
+                    label=f"c_t = {c_t:g} Pa, q_m-W line")
+    if cohesionless:
+        ax.plot([mu for mu, _ in cohesionless], [1e3 * s["w_cr_m"] for _, s in cohesionless],
+                "x--", color="0.4", label="cohesionless, the thesis's 15 mm mesh")
+    ax.errorbar([24.4], [20.5], yerr=[0.5], fmt="*", ms=11, color="r", capsize=3,
+                label="thesis, 24.4 deg (Fig. 3.4)")
+    ax.set_xlabel("hopper half angle mu [deg]")
+    ax.set_ylabel("W_cr [mm]")
+    ax.set_ylim(0.0, None)
+    ax.set_title("W_cr against the half angle (thesis Fig. 3.6b), phi_w = 8.5 deg", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return fig
 
 
 def _cohesive_length(folder: Path, c_t: float) -> float | None:
@@ -468,6 +511,9 @@ def tensile_strength(out, figs):
         res["pilot_q_m"] = {f"{c:g}": {"q_m_kg_s": float(v), "over_eq_4_5": float(v / r - 1.0)}
                             for c, v, r in zip(ct[order], q[order], ref[order], strict=True)}
     res["_figures"] = [_save(fig, figs / "wcr_tensile.png")]
+    half = _wcr_against_half_angle(out, [res[n] for n, *_ in TENSILE_SEARCHES if n in res])
+    if half is not None:
+        res["_figures"].append(_save(half, figs / "wcr_half_angle.png"))
     return res
 
 

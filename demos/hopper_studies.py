@@ -77,6 +77,13 @@ STUDIES = {
     "wcr_24.4_ct21_out5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=21.0",
                                                           "hopper.outlet_refinement=0.3333"],
                            5e-4, 0.014, 0.03, [0.03, 0.04, 0.05]),
+    # the strength fitted to the thesis's W_cr at 24.4 deg, at the other two half angles of
+    # Fig. 3.6b: what it predicts there
+    **{f"wcr_{mu:g}_ct21_out5": ("wcr", "arching_hopper.toml",
+                                 ["material.tensile_strength=21.0",
+                                  "hopper.outlet_refinement=0.3333",
+                                  f"hopper.half_angle_deg={mu!r}"], 5e-4, 0.014, 0.03)
+       for mu in (30.0, 36.0)},
     # 19 and 21 Pa between 15 and 25 Pa: W_cr against c_t on 5 mm cells, whose line gives the
     # strength of the thesis's 20.5 mm (a fit to that result; not a value for the shipped set)
     "wcr_24.4_ct19_out5": ("wcr", "arching_hopper.toml", ["material.tensile_strength=19.0",

@@ -63,3 +63,17 @@ def test_report_fits_w_cr_against_the_strength_only_on_resolved_cells():
     assert list(fits) == ["0.005"]  # 7.5 mm cells exceed 15 Pa's 6.3 mm length
     assert fits["0.005"]["points"] == 4
     assert fits["0.005"]["c_t_for_20.5_mm_Pa"] == pytest.approx(25.5 / 1.2, rel=1e-9)
+
+
+def test_report_draws_w_cr_against_the_half_angle_only_with_two_angles(tmp_path):
+    report = _module("hopper_report")
+    one = {"tensile_strength_Pa": 21.0, "outlet_cell_m": 0.005, "mu_deg": 24.4,
+           "w_cr_m": 0.0208, "tol_m": 3e-4, "w_cr_extrapolated_m": 0.0193}
+    assert report._wcr_against_half_angle(tmp_path, [one]) is None
+    coarse = dict(one, mu_deg=30.0, outlet_cell_m=0.0075)  # other cells: not in the series
+    assert report._wcr_against_half_angle(tmp_path, [one, coarse]) is None
+    fig = report._wcr_against_half_angle(tmp_path, [one, dict(one, mu_deg=30.0)])
+    (ax,) = fig.axes
+    labels = ax.get_legend_handles_labels()[1]
+    assert "c_t = 21 Pa, 5 mm outlet cells (dichotomy)" in labels
+    assert "thesis, 24.4 deg (Fig. 3.4)" in labels
