@@ -45,6 +45,7 @@ STUDIES = {
     "packing": ("sweep", "sweep_packing.toml"),
     "fill_mass": ("sweep", "sweep_fill_mass.toml"),
     "fill_mass_widths": ("sweep", "sweep_fill_mass_widths.toml"),
+    "fill_mass_tensile21": ("sweep", "sweep_fill_mass_tensile21.toml"),
     "throughput": ("sweep", "sweep_throughput.toml"),
     "friction_angle": ("sweep", "sweep_friction_angle.toml"),
     "moisture": ("sweep", "sweep_moisture.toml"),
